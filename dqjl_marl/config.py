@@ -1,0 +1,217 @@
+"""Strict YAML/dict -> frozen dataclass loading.
+
+Every config in the project (scenario presets, training recipes, suites) is a frozen dataclass.
+This module turns a mapping into such a dataclass and refuses anything it does not understand:
+unknown keys, missing keys and values of the wrong type are errors that name the key, the value,
+what is valid and the file they came from. It imports only the standard library and PyYAML so
+that :mod:`dqjl_marl.core` can use it and stay free of heavy dependencies.
+
+Typer/pydantic could validate too; a 100-line loader keeps ``core`` dependency-free and gives the
+exact messages the project wants.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import types
+import typing
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any, Literal, TypeVar, get_args, get_origin
+
+import yaml
+
+T = TypeVar("T")
+
+
+class ConfigError(ValueError):
+    """A config value, key or file is invalid. The message says which and what is valid."""
+
+
+def _where(source: str | None) -> str:
+    return f" (in {source})" if source else ""
+
+
+def read_yaml(path: str | Path) -> dict[str, Any]:
+    """Read a YAML mapping from ``path``; a missing file or a non-mapping is a ConfigError."""
+    path = Path(path)
+    if not path.is_file():
+        raise ConfigError(f"config file not found: {path}")
+    try:
+        data = yaml.safe_load(path.read_text())
+    except yaml.YAMLError as exc:
+        raise ConfigError(f"config file {path} is not valid YAML: {exc}") from exc
+    if data is None:
+        data = {}
+    if not isinstance(data, dict):
+        raise ConfigError(f"config file {path} must hold a mapping, got {type(data).__name__}")
+    return data
+
+
+def _type_name(tp: Any) -> str:
+    origin = get_origin(tp)
+    if origin is Literal:
+        return " | ".join(repr(a) for a in get_args(tp))
+    if origin in (typing.Union, types.UnionType):
+        return " | ".join(_type_name(a) for a in get_args(tp))
+    if origin in (tuple, list):
+        return f"list of {_type_name(get_args(tp)[0])}"
+    if tp is type(None):
+        return "null"
+    return getattr(tp, "__name__", str(tp))
+
+
+def coerce(value: Any, tp: Any, key: str, source: str | None = None) -> Any:
+    """Check ``value`` against the annotation ``tp`` and return it in canonical form.
+
+    ints are accepted where floats are expected; bools are never accepted as numbers; lists become
+    tuples (dataclasses stay hashable and frozen).
+    """
+    origin = get_origin(tp)
+    bad = ConfigError(
+        f"config key {key!r}{_where(source)}: got {value!r} ({type(value).__name__}), "
+        f"expected {_type_name(tp)}"
+    )
+    if tp is Any:
+        return value
+    if origin is Literal:
+        if value in get_args(tp) and not isinstance(value, bool):
+            return value
+        raise bad
+    if origin in (typing.Union, types.UnionType):
+        for arg in get_args(tp):
+            try:
+                return coerce(value, arg, key, source)
+            except ConfigError:
+                continue
+        raise bad
+    if tp is type(None):
+        if value is None:
+            return None
+        raise bad
+    if origin in (tuple, list):
+        if not isinstance(value, list | tuple):
+            raise bad
+        (inner, *rest) = get_args(tp)
+        return tuple(coerce(v, inner, f"{key}[{i}]", source) for i, v in enumerate(value))
+    if dataclasses.is_dataclass(tp):
+        if isinstance(value, tp):
+            return value
+        if not isinstance(value, Mapping):
+            raise bad
+        return from_mapping(tp, value, source, prefix=f"{key}.")
+    if tp is bool:
+        if isinstance(value, bool):
+            return value
+        raise bad
+    if tp is int:
+        if isinstance(value, int) and not isinstance(value, bool):
+            return int(value)
+        raise bad
+    if tp is float:
+        if isinstance(value, str):
+            # PyYAML reads ``5e-4`` (no dot) as a string; accept numeric text for float fields.
+            try:
+                value = float(value)
+            except ValueError:
+                raise bad from None
+        if isinstance(value, int | float) and not isinstance(value, bool):
+            fv = float(value)
+            if math.isnan(fv):
+                raise ConfigError(f"config key {key!r}{_where(source)}: NaN is not allowed")
+            return fv
+        raise bad
+    if tp is str:
+        if isinstance(value, str):
+            return value
+        raise bad
+    if isinstance(tp, type) and isinstance(value, tp):
+        return value
+    raise bad
+
+
+def from_mapping(
+    cls: type[T], data: Mapping[str, Any], source: str | None = None, prefix: str = ""
+) -> T:
+    """Build dataclass ``cls`` from ``data``: every field required, no unknown keys."""
+    hints = typing.get_type_hints(cls)
+    names = [f.name for f in dataclasses.fields(cls) if f.init]
+    unknown = sorted(set(data) - set(names))
+    if unknown:
+        raise ConfigError(
+            f"unknown config key(s) {', '.join(prefix + u for u in unknown)}{_where(source)}; "
+            f"valid keys: {', '.join(names)}"
+        )
+    missing = [n for n in names if n not in data]
+    if missing:
+        raise ConfigError(
+            f"missing config key(s) {', '.join(prefix + m for m in missing)}{_where(source)}"
+        )
+    kwargs = {n: coerce(data[n], hints[n], prefix + n, source) for n in names}
+    try:
+        return cls(**kwargs)
+    except ConfigError as exc:
+        if source and source not in str(exc):
+            raise ConfigError(f"{exc}{_where(source)}") from exc
+        raise
+
+
+def override(obj: T, updates: Mapping[str, Any], source: str = "overrides") -> T:
+    """Return ``obj`` (a dataclass) with ``updates`` applied, validated like a file.
+
+    Dotted keys (``optim.lr``) reach into nested dataclasses.
+    """
+    hints = typing.get_type_hints(type(obj))
+    names = [f.name for f in dataclasses.fields(obj) if f.init]
+    nested: dict[str, dict[str, Any]] = {}
+    flat: dict[str, Any] = {}
+    for key, value in updates.items():
+        head, _, tail = key.partition(".")
+        if head not in names:
+            raise ConfigError(
+                f"unknown config key {key!r} ({source}); valid keys: {', '.join(names)}"
+            )
+        if tail:
+            nested.setdefault(head, {})[tail] = value
+        else:
+            flat[head] = coerce(value, hints[head], key, source)
+    for head, sub in nested.items():
+        inner = flat.get(head, getattr(obj, head))
+        if not dataclasses.is_dataclass(inner):
+            raise ConfigError(f"config key {head!r} ({source}) has no sub-keys")
+        flat[head] = override(inner, {k: v for k, v in sub.items()}, source)
+    return dataclasses.replace(obj, **flat)
+
+
+def to_dict(obj: Any) -> Any:
+    """A dataclass as plain YAML-safe data (tuples become lists)."""
+    if dataclasses.is_dataclass(obj):
+        return {f.name: to_dict(getattr(obj, f.name)) for f in dataclasses.fields(obj) if f.init}
+    if isinstance(obj, tuple | list):
+        return [to_dict(v) for v in obj]
+    return obj
+
+
+def parse_value(text: str) -> Any:
+    """Parse a ``key=value`` command-line value with YAML rules (``1e-3``, ``true``, ``[1, 2]``)."""
+    try:
+        return yaml.safe_load(text)
+    except yaml.YAMLError:
+        return text
+
+
+def parse_overrides(items: list[str] | tuple[str, ...]) -> dict[str, Any]:
+    """``["a=1", "b.c=x"]`` -> ``{"a": 1, "b.c": "x"}``; a malformed item is a ConfigError."""
+    out: dict[str, Any] = {}
+    for item in items:
+        key, sep, value = item.partition("=")
+        if not sep or not key:
+            raise ConfigError(f"override {item!r} must look like key=value")
+        out[key.strip()] = parse_value(value)
+    return out
+
+
+def config_dir() -> Path:
+    """The directory that holds the shipped configs (``scenarios/``, ``train/``, ``suites/``)."""
+    return Path(__file__).resolve().parent / "configs"

@@ -1,0 +1,336 @@
+"""One transition of the DQJL MDP (SPEC 4), batched over ``(B, K)``.
+
+``step(state, instructions, params)`` applies, in the SPEC's order: instructions, deceleration,
+kinematics (explicit Euler, optional IDM car-following), pull-over, departure, collision; then
+the EMV, the reward (SPEC 5), termination and truncation. No Python loop runs over vehicles or
+environments; random numbers come from the counter-based streams of :mod:`dqjl_marl.core.rng`.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+from dataclasses import dataclass
+
+import numpy as np
+
+from dqjl_marl.core import rng
+from dqjl_marl.core.emv import emv_step, idm_acceleration, lane0_leader, passing_time
+from dqjl_marl.core.params import Params
+from dqjl_marl.core.reward import combine, components
+from dqjl_marl.core.state import State, sort_order, take, where
+
+
+@dataclass(frozen=True)
+class StepResult:
+    """What a step returns beside the new state (all ``(B,)`` unless noted)."""
+
+    reward: np.ndarray
+    """Combined reward (SPEC 5)."""
+    components: dict[str, np.ndarray]
+    """Named reward components (:mod:`dqjl_marl.core.reward`)."""
+    collision: np.ndarray
+    """A collision happened in this step."""
+    instructed: np.ndarray
+    """(B, K) vehicles that received a (new, valid) yield instruction in this step."""
+    terminated: np.ndarray
+    truncated: np.ndarray
+
+
+def _slots(shape: tuple[int, int]) -> np.ndarray:
+    return np.broadcast_to(np.arange(shape[1]), shape)
+
+
+def _leaders(state_order: np.ndarray, x, v, length, lane, active):
+    """Gap [m] and speed of each vehicle's same-lane leader (``inf`` gap if none), slot order."""
+    rows = np.arange(x.shape[0])[:, None]
+    xs, vs, ls = x[rows, state_order], v[rows, state_order], length[rows, state_order]
+    ys, acts = lane[rows, state_order], active[rows, state_order]
+    has = acts[:, :-1] & acts[:, 1:] & (ys[:, :-1] == ys[:, 1:])
+    gap_s = np.full(x.shape, np.inf)
+    vl_s = np.zeros(x.shape)
+    gap_s[:, :-1] = np.where(has, xs[:, 1:] - ls[:, 1:] - xs[:, :-1], np.inf)
+    vl_s[:, :-1] = np.where(has, vs[:, 1:], 0.0)
+    gap, vl = np.empty_like(gap_s), np.empty_like(vl_s)
+    gap[rows, state_order] = gap_s
+    vl[rows, state_order] = vl_s
+    return gap, vl
+
+
+def collisions(order: np.ndarray, x, length, lane, active, d: float):
+    """Per-env collision flag ``(B,)`` and per-vehicle crash mask ``(B, K)`` (``None`` when no env
+    has a collision) for a ``(lane, x)``-sorted ``order``.
+
+    Two on-segment vehicles in the same lane collide when ``follower front + d > leader rear``.
+    Adjacent pairs in the sorted order suffice: if a follower overlaps a vehicle further ahead it
+    also overlaps every vehicle in between.
+    """
+    rows = np.arange(x.shape[0])[:, None]
+    xs, ls = x[rows, order], length[rows, order]
+    ys, acts = lane[rows, order], active[rows, order]
+    pair = (
+        acts[:, :-1]
+        & acts[:, 1:]
+        & (ys[:, :-1] == ys[:, 1:])
+        & (xs[:, :-1] + d > xs[:, 1:] - ls[:, 1:])
+    )
+    hit = pair.any(axis=1)
+    crashed = None
+    if np.count_nonzero(hit):
+        crashed = np.zeros(x.shape, dtype=bool)
+        both = np.zeros(x.shape, dtype=bool)
+        both[:, :-1] |= pair
+        both[:, 1:] |= pair
+        crashed[rows, order] = both
+    return hit, crashed
+
+
+def step(
+    state: State, instructions: np.ndarray, params: Params, freeze_done: bool = True
+) -> tuple[State, StepResult]:
+    """Advance every env of the batch by one step.
+
+    Args:
+        state: the current batched state.
+        instructions: ``(B, K)`` bool, the vehicles told to yield in this step. Instructions to
+            padding, departed or already-yielding vehicles do nothing.
+        params: the scenario family.
+        freeze_done: rows whose episode has already ended stay as they are (reward 0), so a
+            batch can run until its last episode ends. ``False`` steps them anyway.
+
+    Returns:
+        The new state and a :class:`StepResult`.
+    """
+    dt, L = params.dt, params.road_length
+    active = state.real & ~state.departed
+    lane, v, x = state.lane, state.v, state.x
+
+    # 1. Instructions: z = 1 and a geometric reaction time on {1, 2, ...}.
+    instr = np.asarray(instructions, dtype=bool) & active & ~state.z
+    z = state.z | instr
+    reaction = state.reaction
+    instructed_at = state.instructed_at
+    if np.count_nonzero(instr):
+        rows, cols = np.nonzero(instr)
+        draw = rng.geometric(state.key[rows], rng.REACTION, state.t[rows], cols, params.reaction_p)
+        reaction = reaction.copy()
+        reaction[rows, cols] = draw
+        instructed_at = np.where(instr, state.t[:, None], instructed_at)
+
+    # 2. Deceleration: reacting vehicles count down; reacted ones brake with b* + noise.
+    reacting = z & (reaction > 0)
+    if np.count_nonzero(reacting):
+        reaction = reaction - reacting
+    braking = z & ~reacting & active
+    decel = np.zeros(v.shape)
+    moving_brakers = braking & (v > 0)
+    if np.count_nonzero(moving_brakers):
+        rows, cols = np.nonzero(moving_brakers)
+        sigma = np.where(lane[rows, cols] == 0, params.decel_noise_lane0, params.decel_noise_lane1)
+        eps = sigma * rng.normal(state.key[rows], rng.DECEL_NOISE, state.t[rows], cols)
+        decel[rows, cols] = np.maximum(0.0, state.b_star[rows, cols] + eps)
+
+    # 3. Kinematics (explicit Euler): x += v dt, then v -= b dt (optionally IDM).
+    x_new = np.where(active, x + v * dt, x)
+    if params.car_following == "idm":
+        gap, v_lead = _leaders(state.order, x, v, state.length, lane, active)
+        vb = state.v_b[:, None]
+        acc = idm_acceleration(
+            v, vb, gap, v - v_lead, params.idm_accel, state.b_star,
+            params.idm_min_gap, params.idm_headway,
+        )
+        acc = np.maximum(acc, -params.idm_max_decel)
+        acc = np.where(braking, np.minimum(-decel, acc), acc)
+        v_new = np.where(active, np.minimum(np.maximum(v + acc * dt, 0.0), vb), v)
+    else:
+        v_new = np.maximum(0.0, v - decel * dt)
+    lost = state.lost + np.where(active, state.v_b[:, None] * dt - (x_new - x), 0.0)
+
+    # 4. Pull-over: a stopped yielding lane-0 vehicle moves to lane 1 at its position.
+    pull = active & z & (lane == 0) & (v_new == 0.0)
+    if params.pullover_requires_gap and np.count_nonzero(pull):
+        pull &= ~_blocked(pull, x_new, state.length, lane, active, params.safety_gap)
+    lane_new = np.where(pull, np.int8(1), lane) if np.count_nonzero(pull) else lane
+
+    # 5. Departure: rear past L.
+    departed = state.departed | (state.real & (x_new - state.length > L))
+    active_new = state.real & ~departed
+
+    # 6. Collision, per lane, between on-segment vehicles.
+    order = sort_order(x_new, lane_new, active_new, L)
+    hit, crashed_now = collisions(order, x_new, state.length, lane_new, active_new,
+                                  params.safety_gap)
+
+    # 7. The EMV (SPEC 7): IDM behind the nearest lane-0 vehicle ahead, never overlapping it.
+    lane0_new = active_new & (lane_new == 0)
+    new_rear, new_v = lane0_leader(x_new, v_new, state.length, lane0_new)
+    emv_x, emv_v = emv_step(
+        params, state.emv_x, state.emv_v, state.emv_lead_rear, state.emv_lead_v, new_rear, new_v
+    )
+    emv_pass = state.emv_pass_time
+    if np.count_nonzero(emv_x >= L):
+        emv_pass = passing_time(params, state.t, state.emv_x, emv_x, emv_pass)
+
+    # Reward, termination, truncation (SPEC 5).
+    n0 = lane0_new.sum(axis=1)
+    comps = components(params, n0, hit)
+    reward = combine(params, comps, hit)
+    t_new = state.t + 1
+    cleared = n0 == 0
+    terminated = cleared | (hit & params.terminate_on_collision)
+    truncated = (t_new >= state.t_max) & ~terminated
+    clear_time = state.clear_time
+    if np.count_nonzero(cleared):
+        clear_time = np.where(np.isnan(clear_time) & cleared, t_new * dt, clear_time)
+
+    new = State(
+        x=x_new,
+        lane=lane_new,
+        v=v_new,
+        z=z,
+        b_star=state.b_star,
+        length=state.length,
+        reaction=reaction,
+        real=state.real,
+        departed=departed,
+        crashed=state.crashed | crashed_now if crashed_now is not None else state.crashed,
+        instructed_at=instructed_at,
+        lost=lost,
+        order=order,
+        v_b=state.v_b,
+        t=t_new,
+        t_max=state.t_max,
+        key=state.key,
+        emv_x=emv_x,
+        emv_v=emv_v,
+        emv_lead_rear=new_rear,
+        emv_lead_v=new_v,
+        emv_pass_time=emv_pass,
+        clear_time=clear_time,
+        collided=state.collided | hit,
+        ep_return=state.ep_return + reward,
+        terminated=terminated,
+        truncated=truncated,
+    )
+    result = StepResult(reward, comps, hit, instr, terminated, truncated)
+    if freeze_done:
+        done = state.terminated | state.truncated
+        if np.count_nonzero(done):
+            new, result = _freeze(done, state, new, result)
+    return new, result
+
+
+def _freeze(done: np.ndarray, old: State, new: State, res: StepResult):
+    """Rows that were already done keep their state; their step reward is 0."""
+    live = ~done
+    comps = {k: np.where(live, v, 0.0) for k, v in res.components.items()}
+    res = StepResult(
+        reward=np.where(live, res.reward, 0.0),
+        components=comps,
+        collision=res.collision & live,
+        instructed=res.instructed & live[:, None],
+        terminated=old.terminated | (live & res.terminated),
+        truncated=old.truncated | (live & res.truncated),
+    )
+    return where(done, old, new), res
+
+
+def _blocked(pull, x, length, lane, active, d: float) -> np.ndarray:
+    """(B, K) pull-over candidates that would leave less than ``d`` to some lane-1 vehicle."""
+    rows, cols = np.nonzero(pull)
+    xi, li = x[rows, cols][:, None], length[rows, cols][:, None]
+    xj, lj = x[rows], length[rows]
+    in1 = active[rows] & (lane[rows] == 1)
+    # Intervals [rear - 0, front + d] overlapping in either order means a gap below d.
+    close = in1 & (xi + d > xj - lj) & (xj + d > xi - li)
+    out = np.zeros(pull.shape, dtype=bool)
+    out[rows, cols] = close.any(axis=1)
+    return out
+
+
+def no_instructions(state: State) -> np.ndarray:
+    """An all-False ``(B, K)`` instruction array."""
+    return np.zeros(state.x.shape, dtype=bool)
+
+
+def central_instructions(state: State, actions: np.ndarray) -> np.ndarray:
+    """``(B,)`` centralized actions in ``{0, ..., K}`` to a ``(B, K)`` instruction mask.
+
+    ``a = K`` instructs nobody. Range is the caller's job (the envs raise on bad input).
+    """
+    K = state.n_slots
+    a = np.asarray(actions).reshape(-1)
+    return (_slots(state.x.shape) == a[:, None]) & (a[:, None] < K)
+
+
+def limit_yields(state: State, requests: np.ndarray, max_per_step: int | None) -> np.ndarray:
+    """Keep the ``max_per_step`` most downstream (largest ``x``) yield requests per env."""
+    if max_per_step is None:
+        return requests
+    if max_per_step <= 0:
+        return np.zeros_like(requests)
+    score = np.where(requests, state.x, -np.inf)
+    rank = np.argsort(np.argsort(-score, axis=1, kind="stable"), axis=1, kind="stable")
+    return requests & (rank < max_per_step)
+
+
+def rollout_emv(state: State, params: Params, max_steps: int | None = None) -> State:
+    """Continue finished episodes without instructions until every EMV has passed ``L``.
+
+    The MDP episode ends when lane 0 clears, before the EMV is through; its passing time needs the
+    rest of its drive. Where lane 0 is empty the EMV drives on the free road (lane 0 never refills:
+    pull-overs only go from lane 0 to lane 1); elsewhere (truncated with vehicles still in lane 0,
+    or a collision) the whole batch keeps following the dynamics with no new instructions and
+    collisions no longer ending anything. Only ``emv_pass_time`` of the result differs from the
+    input. An EMV still short of ``L`` after ``max_steps`` more steps (default: ten times the
+    episode limit; a lane-0 vehicle that can never pull over blocks it for good) keeps NaN.
+    """
+    pending = np.isnan(state.emv_pass_time)
+    if not pending.any():
+        return state
+    if max_steps is None:
+        max_steps = 10 * int(state.t_max.max()) + 100
+    emv_pass = state.emv_pass_time.copy()
+    free = pending & (state.n_lane0 == 0)
+    if free.any():
+        idx = np.nonzero(free)[0]
+        ex, ev, t = state.emv_x[idx], state.emv_v[idx], state.t[idx].copy()
+        out = np.full(idx.shape, np.nan)
+        inf, zero = np.full(idx.shape, np.inf), np.zeros(idx.shape)
+        for _ in range(max_steps):
+            nx, nv = emv_step(params, ex, ev, inf, zero, inf, zero)
+            out = passing_time(params, t, ex, nx, out)
+            ex, ev, t = nx, nv, t + 1
+            if not np.isnan(out).any():
+                break
+        emv_pass[idx] = out
+    blocked = pending & ~free
+    if blocked.any():
+        idx = np.nonzero(blocked)[0]
+        sub = take(state, idx)
+        quiet = _no_termination(params)
+        for _ in range(max_steps):
+            prev = sub
+            sub, _res = step(sub, no_instructions(sub), quiet, freeze_done=False)
+            emv_pass[idx] = sub.emv_pass_time
+            # Rows still waiting whose state no longer changes are stuck for good (for example a
+            # stopped lane-0 vehicle that can never find a gap): their EMV never passes.
+            moving = (
+                (sub.x != prev.x).any(axis=1)
+                | (sub.v != prev.v).any(axis=1)
+                | (sub.lane != prev.lane).any(axis=1)
+                | (sub.reaction != prev.reaction).any(axis=1)
+                | (sub.emv_x != prev.emv_x)
+                | (sub.emv_v != prev.emv_v)
+            )
+            keep = np.isnan(sub.emv_pass_time) & moving
+            if not keep.any():
+                break
+            if not keep.all():
+                sub, idx = take(sub, np.nonzero(keep)[0]), idx[keep]
+    return state.replace(emv_pass_time=emv_pass)
+
+
+@functools.lru_cache(maxsize=32)
+def _no_termination(params: Params) -> Params:
+    return dataclasses.replace(params, terminate_on_collision=False)

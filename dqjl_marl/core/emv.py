@@ -1,0 +1,97 @@
+"""The emergency vehicle (SPEC 7) and the IDM acceleration shared with ``car_following: idm``.
+
+The EMV is not part of the paper's MDP state or reward; it is simulated beside it, in lane 0,
+following the nearest lane-0 vehicle ahead with IDM, for the metrics and the siren benchmark.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from dqjl_marl.core.params import Params
+
+_MIN_GAP = 1e-2  # [m] keeps the IDM interaction term finite at (numerically) zero gap
+NO_LEADER = 1e12  # [m] gap used when there is no leader: the interaction term vanishes
+
+
+def idm_acceleration(
+    v: np.ndarray,
+    v0: np.ndarray | float,
+    gap: np.ndarray,
+    dv: np.ndarray,
+    a: float,
+    b: np.ndarray | float,
+    s0: float,
+    headway: float,
+) -> np.ndarray:
+    """IDM acceleration [m/s^2] (Treiber et al., delta = 4).
+
+    Args:
+        v: own speed; v0: desired speed; gap: bumper-to-bumper gap to the leader
+        (:data:`NO_LEADER` or ``inf`` when there is none); dv: ``v - v_leader``;
+        a, b, s0, headway: IDM parameters.
+    """
+    free = 1.0 - (v / v0) ** 4
+    # padding slots carry b = 0; the floor keeps them finite (they are masked out anyway)
+    s_star = s0 + np.maximum(0.0, v * headway + v * dv / (2.0 * np.sqrt(a * np.maximum(b, 1e-9))))
+    inter = s_star / np.maximum(gap, _MIN_GAP)  # inf gap -> 0
+    return a * (free - inter * inter)
+
+
+def lane0_leader(
+    x: np.ndarray, v: np.ndarray, length: np.ndarray, lane0: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """Rear position and speed of the nearest lane-0 vehicle, the EMV's leader (``inf``, 0 if none).
+
+    ``lane0`` is the (B, K) mask of active lane-0 vehicles. Every such vehicle is ahead of the
+    EMV: the EMV starts behind all of them, never overtakes, and lane 0 never gains vehicles.
+    """
+    rear = np.where(lane0, x - length, np.inf)
+    idx = rear.argmin(axis=1)
+    rows = np.arange(x.shape[0])
+    lead_rear = rear[rows, idx]
+    return lead_rear, v[rows, idx] * (lead_rear < np.inf)
+
+
+def emv_step(
+    params: Params,
+    emv_x: np.ndarray,
+    emv_v: np.ndarray,
+    lead_rear: np.ndarray,
+    lead_v: np.ndarray,
+    new_lead_rear: np.ndarray,
+    new_lead_v: np.ndarray,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Advance the EMV one step (explicit Euler, as the vehicles).
+
+    The acceleration comes from the state at the start of the step (``lead_*``); the new front is
+    then clamped so it never overlaps the vehicle ahead after the step (``new_lead_*``), and a
+    clamped EMV takes that vehicle's speed at most.
+    """
+    gap = lead_rear - emv_x
+    acc = idm_acceleration(
+        emv_v,
+        params.emv_max_speed,
+        gap,
+        emv_v - lead_v,
+        params.emv_accel,
+        params.emv_decel,
+        params.emv_min_gap,
+        params.emv_headway,
+    )
+    x_new = emv_x + emv_v * params.dt
+    v_new = np.minimum(np.maximum(emv_v + acc * params.dt, 0.0), params.emv_max_speed)
+    clamp = x_new > new_lead_rear
+    x_new = np.where(clamp, new_lead_rear, x_new)
+    v_new = np.where(clamp, np.minimum(v_new, new_lead_v), v_new)
+    return x_new, v_new
+
+
+def passing_time(
+    params: Params, t: np.ndarray, x_old: np.ndarray, x_new: np.ndarray, current: np.ndarray
+) -> np.ndarray:
+    """EMV passing time [s], interpolated within the step in which its front crosses L."""
+    L = params.road_length
+    crossed = np.isnan(current) & (x_old < L) & (x_new >= L)
+    frac = (L - x_old) / np.maximum(x_new - x_old, 1e-12)
+    return np.where(crossed, (t + frac) * params.dt, current)

@@ -1,0 +1,344 @@
+"""Initial states (SPEC 2): random draws, draws at a given cell, and exact scenarios.
+
+All functions are batched: one call builds ``B`` episodes, each from its own 64-bit key
+(:mod:`dqjl_marl.core.rng`), so episode ``i`` of a batch equals the same episode built alone.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import yaml
+
+from dqjl_marl.config import ConfigError
+from dqjl_marl.core import rng
+from dqjl_marl.core.emv import lane0_leader
+from dqjl_marl.core.params import Params
+from dqjl_marl.core.state import State, sort_order
+
+
+class ScenarioError(ConfigError):
+    """A scenario cannot be built: infeasible, or bad values. The message says which and why."""
+
+
+def _as_batch(value: Any, batch: int, name: str, dtype: type) -> np.ndarray:
+    arr = np.asarray(value, dtype=np.float64)
+    if arr.ndim == 0:
+        arr = np.full(batch, float(arr))
+    if arr.shape != (batch,):
+        raise ScenarioError(f"{name} must be a scalar or have shape ({batch},), got {arr.shape}")
+    if not np.all(np.isfinite(arr)):
+        raise ScenarioError(f"{name} must be finite, got {value!r}")
+    return arr.astype(dtype)
+
+
+def n_from_spacing(params: Params, spacing: float | np.ndarray) -> np.ndarray:
+    """Vehicles for a spacing ``s = L / n`` [m/veh] (both lanes counted), rounded to the nearest n."""
+    s = np.asarray(spacing, dtype=np.float64)
+    if np.any(~np.isfinite(s)) or np.any(s <= 0):
+        raise ScenarioError(f"spacing must be > 0 m/veh, got {spacing!r}")
+    return np.rint(params.road_length / s).astype(np.int64)
+
+
+def sample(
+    params: Params,
+    keys: np.ndarray,
+    n: int | np.ndarray | None = None,
+    v_b: float | np.ndarray | None = None,
+    spacing: float | np.ndarray | None = None,
+) -> State:
+    """Draw ``len(keys)`` scenarios.
+
+    Args:
+        params: the scenario family.
+        keys: ``(B,)`` uint64 episode keys (:func:`rng.keys_from_seeds` or ``keys_from_generator``).
+        n: vehicles per episode (scalar or ``(B,)``); ``None`` draws ``UniformInt[n_min, n_max]``.
+        v_b: background speed [m/s]; ``None`` draws ``U[speed_min, speed_max]``.
+        spacing: alternative to ``n``: ``L / n`` [m/veh].
+
+    Raises:
+        ScenarioError: ``n`` outside ``[1, K]``, ``v_b <= 0``, or a lane with no room (``F < 0``).
+    """
+    keys = np.asarray(keys, dtype=np.uint64).reshape(-1)
+    B, K = keys.shape[0], params.max_vehicles
+    if B == 0:
+        raise ScenarioError("keys is empty: give at least one episode key")
+    if n is not None and spacing is not None:
+        raise ScenarioError("give n or spacing, not both")
+    if spacing is not None:
+        n = n_from_spacing(params, spacing)
+    if n is None:
+        u = rng.uniform(keys, rng.N_VEHICLES, 0, 0)
+        n_arr = params.n_min + np.floor(u * (params.n_max - params.n_min + 1)).astype(np.int64)
+    else:
+        n_f = _as_batch(n, B, "n", np.float64)
+        if np.any(n_f != np.round(n_f)):
+            raise ScenarioError(f"n must be an integer, got {n!r}")
+        n_arr = n_f.astype(np.int64)
+    if np.any((n_arr < 1) | (n_arr > K)):
+        bad = n_arr[(n_arr < 1) | (n_arr > K)][0]
+        raise ScenarioError(f"n = {bad} vehicles is invalid; valid: 1 <= n <= K = {K}")
+    if v_b is None:
+        u = rng.uniform(keys, rng.SPEED, 0, 0)
+        vb = params.speed_min + u * (params.speed_max - params.speed_min)
+    else:
+        vb = _as_batch(v_b, B, "v_b", np.float64)
+        if np.any(vb <= 0):
+            raise ScenarioError(f"v_b must be > 0 m/s, got {v_b!r}")
+
+    # Lane counts: n0 = floor(n/2) or ceil(n/2) with equal probability, at least 1.
+    coin = rng.uniform(keys, rng.N_LANE0, 0, 0) < 0.5
+    n0 = np.where(coin, n_arr // 2, (n_arr + 1) // 2)
+    n0 = np.maximum(n0, 1)
+    n1 = n_arr - n0
+
+    kk = np.arange(K)[None, :]
+    kcol = keys[:, None]
+    real = kk < n_arr[:, None]
+    in0 = real & (kk < n0[:, None])
+    in1 = real & ~in0
+    lane = np.where(in1, 1, 0).astype(np.int8)
+
+    # Per-vehicle attributes (slot order is random along each lane, so lengths are too).
+    u = rng.uniform(kcol, rng.LENGTH, 0, kk)
+    length = np.where(real, params.length_min + u * (params.length_max - params.length_min), 0.0)
+    b_star = _draw_decel(params, kcol, kk, real)
+
+    # Positions, per lane: stack vehicles with gaps g0 + spacings of m sorted U(0, F) points.
+    g0, L = params.initial_gap, params.road_length
+    x = np.zeros((B, K))
+    for in_lane, m, name in ((in0, n0, 0), (in1, n1, 1)):
+        lane_len = np.where(in_lane, length, 0.0)
+        free = L - lane_len.sum(axis=1) - m * g0
+        if np.any(free < 0):
+            i = int(np.argmax(free < 0))
+            raise ScenarioError(
+                f"infeasible scenario: lane {name} with {int(m[i])} vehicles (n = {int(n_arr[i])})"
+                f" does not fit in L = {L} m with {g0} m gaps (free length {free[i]:.2f} m)"
+            )
+        # j: index from upstream (0 = upstream-most). Slots run front (q = 0) to back.
+        first = np.where(name == 0, 0, n0)[:, None]
+        q = kk - first
+        j = m[:, None] - 1 - q
+        upstream_len = np.cumsum(lane_len[:, ::-1], axis=1)[:, ::-1] - lane_len
+        pts = np.where(in_lane, rng.uniform(kcol, rng.POSITION, name, kk) * free[:, None], np.inf)
+        pts = np.sort(pts, axis=1)
+        u_j = np.take_along_axis(pts, np.clip(j, 0, K - 1), axis=1)
+        rear = (j + 1) * g0 + u_j + upstream_len
+        x = np.where(in_lane, rear + length, x)
+
+    v = np.where(real, vb[:, None], 0.0)
+    return _initial_state(params, keys, x, lane, v, b_star, length, real, vb)
+
+
+def _draw_decel(params: Params, kcol: np.ndarray, kk: np.ndarray, real: np.ndarray) -> np.ndarray:
+    """``b* ~ N(mean, std)`` redrawn until inside ``[decel_min, decel_max]`` (vectorised)."""
+    lo, hi = params.decel_min, params.decel_max
+    b = params.decel_mean + params.decel_std * rng.normal(kcol, rng.DECEL, 0, kk)
+    bad = real & ((b < lo) | (b > hi))
+    attempt = 0
+    while bad.any():
+        attempt += 1
+        if attempt > 10_000:  # only reachable with a mean far outside [lo, hi]
+            raise ScenarioError(
+                f"b* ~ N({params.decel_mean}, {params.decel_std}) almost never lies in "
+                f"[{lo}, {hi}]; check decel_mean/decel_std/decel_min/decel_max"
+            )
+        rows, cols = np.nonzero(bad)
+        redraw = params.decel_mean + params.decel_std * rng.normal(
+            kcol[rows, 0], rng.DECEL, attempt, cols
+        )
+        b[rows, cols] = redraw
+        bad[rows, cols] = (redraw < lo) | (redraw > hi)
+    return np.where(real, b, 0.0)
+
+
+def _initial_state(
+    params: Params,
+    keys: np.ndarray,
+    x: np.ndarray,
+    lane: np.ndarray,
+    v: np.ndarray,
+    b_star: np.ndarray,
+    length: np.ndarray,
+    real: np.ndarray,
+    v_b: np.ndarray,
+) -> State:
+    B, K = x.shape
+    f = np.zeros((B, K))
+    nan = np.full(B, np.nan)
+    lead_rear, lead_v = lane0_leader(x, v, length, real & (lane == 0))
+    return State(
+        x=x,
+        lane=lane.astype(np.int8),
+        v=v,
+        z=np.zeros((B, K), dtype=bool),
+        b_star=b_star,
+        length=length,
+        reaction=np.zeros((B, K), dtype=np.int32),
+        real=real,
+        departed=np.zeros((B, K), dtype=bool),
+        crashed=np.zeros((B, K), dtype=bool),
+        instructed_at=np.full((B, K), -1, dtype=np.int32),
+        lost=f,
+        order=sort_order(x, lane, real, params.road_length),
+        v_b=v_b.astype(np.float64),
+        t=np.zeros(B, dtype=np.int32),
+        t_max=params.t_max(v_b),
+        key=keys.astype(np.uint64),
+        emv_x=np.zeros(B),
+        emv_v=v_b.astype(np.float64).copy(),
+        emv_lead_rear=lead_rear,
+        emv_lead_v=lead_v,
+        emv_pass_time=nan,
+        clear_time=nan.copy(),
+        collided=np.zeros(B, dtype=bool),
+        ep_return=np.zeros(B),
+        terminated=np.zeros(B, dtype=bool),
+        truncated=np.zeros(B, dtype=bool),
+    )
+
+
+# Exact scenarios --------------------------------------------------------------------------------
+
+EXACT_KEYS = ("x", "lane", "length", "b_star", "v_b")
+
+
+def _check_exact(params: Params, spec: Mapping[str, Any], where: str) -> dict[str, np.ndarray]:
+    if not isinstance(spec, Mapping):
+        raise ScenarioError(f"{where}: a scenario must be a mapping with keys {EXACT_KEYS}")
+    unknown = sorted(set(spec) - set(EXACT_KEYS))
+    missing = [k for k in EXACT_KEYS if k not in spec]
+    if unknown:
+        raise ScenarioError(f"{where}: unknown scenario key(s) {unknown}; valid: {EXACT_KEYS}")
+    if missing:
+        raise ScenarioError(f"{where}: missing scenario key(s) {missing}")
+    out: dict[str, np.ndarray] = {}
+    for name in ("x", "lane", "length", "b_star"):
+        vals = spec[name]
+        if isinstance(vals, str | bytes) or not isinstance(vals, Sequence | np.ndarray):
+            raise ScenarioError(f"{where}: {name!r} must be a list of numbers, got {vals!r}")
+        try:
+            arr = np.asarray(vals, dtype=np.float64).reshape(-1)
+        except (TypeError, ValueError) as exc:
+            raise ScenarioError(f"{where}: {name!r} must be a list of numbers: {exc}") from None
+        if not np.all(np.isfinite(arr)):
+            raise ScenarioError(f"{where}: {name!r} has a NaN or infinite value: {list(vals)}")
+        out[name] = arr
+    n = len(out["x"])
+    for name in ("lane", "length", "b_star"):
+        if len(out[name]) != n:
+            raise ScenarioError(
+                f"{where}: {name!r} has {len(out[name])} entries but 'x' has {n}; they must match"
+            )
+    if not 1 <= n <= params.max_vehicles:
+        raise ScenarioError(f"{where}: {n} vehicles; valid: 1 <= n <= K = {params.max_vehicles}")
+    vb = spec["v_b"]
+    if isinstance(vb, bool) or not isinstance(vb, int | float) or not math.isfinite(vb) or vb <= 0:
+        raise ScenarioError(f"{where}: 'v_b' = {vb!r} is invalid; valid: a number > 0 m/s")
+    if not np.all(np.isin(out["lane"], (0, 1))):
+        raise ScenarioError(f"{where}: 'lane' values must be 0 or 1, got {list(spec['lane'])}")
+    for name in ("length", "b_star"):
+        if np.any(out[name] <= 0):
+            raise ScenarioError(f"{where}: {name!r} values must be > 0, got {list(spec[name])}")
+    if np.any(out["x"] < 0):
+        raise ScenarioError(f"{where}: 'x' values must be >= 0 m, got {list(spec['x'])}")
+    rear = out["x"] - out["length"]
+    L = params.road_length
+    bad = (rear < 0) | (out["x"] > L)
+    if np.any(bad):
+        i = int(np.argmax(bad))
+        raise ScenarioError(
+            f"{where}: vehicle {i} (x = {out['x'][i]}, length = {out['length'][i]}) must lie on"
+            f" the segment: 0 <= x - length and x <= L = {L} m"
+        )
+    for ln in (0, 1):
+        idx = np.nonzero(out["lane"] == ln)[0]
+        idx = idx[np.argsort(out["x"][idx])]
+        for a, b in zip(idx[:-1], idx[1:], strict=True):
+            if out["x"][a] + params.safety_gap > rear[b]:
+                raise ScenarioError(
+                    f"{where}: infeasible scenario: vehicles {a} and {b} in lane {ln} overlap"
+                    f" (front {out['x'][a]} m + d = {params.safety_gap} m > rear {rear[b]} m)"
+                )
+    out["v_b"] = np.float64(vb)
+    return out
+
+
+def exact(
+    params: Params,
+    scenarios: Mapping[str, Any] | Sequence[Mapping[str, Any]],
+    keys: np.ndarray | None = None,
+) -> State:
+    """States from exact scenarios ``{"x", "lane", "length", "b_star", "v_b"}`` (one or a list).
+
+    Vehicles are stored in the canonical slot order (lane 0 front to back, then lane 1 front to
+    back), the same order as random draws, so a learned policy sees what it was trained on.
+    ``keys`` seed the reaction and braking noise (default: seeds 0, 1, ...).
+
+    Raises:
+        ScenarioError: missing/unknown keys, NaN or negative values, wrong lanes, vehicles off the
+            segment, or overlapping vehicles; the message names the scenario and vehicle.
+    """
+    specs = [scenarios] if isinstance(scenarios, Mapping) else list(scenarios)
+    if not specs:
+        raise ScenarioError("no scenarios given")
+    B, K = len(specs), params.max_vehicles
+    keys = rng.keys_from_seeds(np.arange(B)) if keys is None else np.asarray(keys, np.uint64)
+    if keys.shape != (B,):
+        raise ScenarioError(f"keys must have shape ({B},), got {keys.shape}")
+    x, length, b_star = np.zeros((B, K)), np.zeros((B, K)), np.zeros((B, K))
+    lane = np.zeros((B, K), dtype=np.int8)
+    real = np.zeros((B, K), dtype=bool)
+    vb = np.zeros(B)
+    for i, spec in enumerate(specs):  # input validation, not the hot path
+        s = _check_exact(params, spec, f"scenario {i}")
+        order = canonical_order(s["x"], s["lane"])
+        n = len(order)
+        x[i, :n], lane[i, :n] = s["x"][order], s["lane"][order]
+        length[i, :n], b_star[i, :n] = s["length"][order], s["b_star"][order]
+        real[i, :n] = True
+        vb[i] = s["v_b"]
+    v = np.where(real, vb[:, None], 0.0)
+    return _initial_state(params, keys, x, lane, v, b_star, length, real, vb)
+
+
+def canonical_order(x: np.ndarray, lane: np.ndarray) -> np.ndarray:
+    """Indices that put vehicles in slot order: lane 0 front to back, then lane 1 front to back."""
+    return np.lexsort((-np.asarray(x), np.asarray(lane)))
+
+
+def to_exact(state: State, row: int = 0) -> dict[str, Any]:
+    """The initial-state description of batch row ``row`` as an exact-scenario mapping."""
+    m = state.real[row]
+    return {
+        "x": state.x[row, m].tolist(),
+        "lane": state.lane[row, m].astype(int).tolist(),
+        "length": state.length[row, m].tolist(),
+        "b_star": state.b_star[row, m].tolist(),
+        "v_b": float(state.v_b[row]),
+    }
+
+
+def load_scenarios(path: str | Path) -> list[dict[str, Any]]:
+    """Exact scenarios from a YAML or JSON file: one mapping, a list, or ``{"scenarios": [...]}``."""
+    path = Path(path)
+    if not path.is_file():
+        raise ScenarioError(f"scenario file not found: {path}")
+    text = path.read_text()
+    try:
+        data = json.loads(text) if path.suffix == ".json" else yaml.safe_load(text)
+    except (json.JSONDecodeError, yaml.YAMLError) as exc:
+        raise ScenarioError(f"scenario file {path} cannot be parsed: {exc}") from exc
+    if isinstance(data, Mapping) and "scenarios" in data:
+        data = data["scenarios"]
+    if isinstance(data, Mapping):
+        data = [data]
+    if not isinstance(data, list) or not data:
+        raise ScenarioError(f"scenario file {path} must hold a scenario mapping or a list of them")
+    return data
