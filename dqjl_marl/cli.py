@@ -22,6 +22,13 @@ app = typer.Typer(
     pretty_exceptions_enable=False,
 )
 
+
+@app.callback()
+def _root() -> None:
+    """Dynamic queue-jump lanes for emergency vehicles: simulate, train, evaluate, validate."""
+    # A callback keeps `dqjl <command>` a command group even while only one command exists.
+
+
 for _info in sorted(pkgutil.iter_modules(commands.__path__), key=lambda m: m.name):
     if not _info.name.startswith("_"):
         importlib.import_module(f"{commands.__name__}.{_info.name}").register(app)

@@ -93,7 +93,7 @@ def coerce(value: Any, tp: Any, key: str, source: str | None = None) -> Any:
     if origin in (tuple, list):
         if not isinstance(value, list | tuple):
             raise bad
-        (inner, *rest) = get_args(tp)
+        (inner, *_rest) = get_args(tp)
         return tuple(coerce(v, inner, f"{key}[{i}]", source) for i, v in enumerate(value))
     if dataclasses.is_dataclass(tp):
         if isinstance(value, tp):
@@ -157,10 +157,12 @@ def from_mapping(
         raise
 
 
-def override(obj: T, updates: Mapping[str, Any], source: str = "overrides") -> T:
+def override(
+    obj: T, updates: Mapping[str, Any], source: str = "overrides", prefix: str = ""
+) -> T:
     """Return ``obj`` (a dataclass) with ``updates`` applied, validated like a file.
 
-    Dotted keys (``optim.lr``) reach into nested dataclasses.
+    Dotted keys (``optim.lr``) reach into nested dataclasses; errors name the full dotted key.
     """
     hints = typing.get_type_hints(type(obj))
     names = [f.name for f in dataclasses.fields(obj) if f.init]
@@ -170,17 +172,17 @@ def override(obj: T, updates: Mapping[str, Any], source: str = "overrides") -> T
         head, _, tail = key.partition(".")
         if head not in names:
             raise ConfigError(
-                f"unknown config key {key!r} ({source}); valid keys: {', '.join(names)}"
+                f"unknown config key {prefix + key!r} ({source}); valid keys: {', '.join(names)}"
             )
         if tail:
             nested.setdefault(head, {})[tail] = value
         else:
-            flat[head] = coerce(value, hints[head], key, source)
+            flat[head] = coerce(value, hints[head], prefix + key, source)
     for head, sub in nested.items():
         inner = flat.get(head, getattr(obj, head))
         if not dataclasses.is_dataclass(inner):
-            raise ConfigError(f"config key {head!r} ({source}) has no sub-keys")
-        flat[head] = override(inner, {k: v for k, v in sub.items()}, source)
+            raise ConfigError(f"config key {prefix + head!r} ({source}) has no sub-keys")
+        flat[head] = override(inner, dict(sub), source, prefix=f"{prefix}{head}.")
     return dataclasses.replace(obj, **flat)
 
 

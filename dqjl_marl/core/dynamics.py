@@ -62,8 +62,11 @@ def collisions(order: np.ndarray, x, length, lane, active, d: float):
     has a collision) for a ``(lane, x)``-sorted ``order``.
 
     Two on-segment vehicles in the same lane collide when ``follower front + d > leader rear``.
-    Adjacent pairs in the sorted order suffice: if a follower overlaps a vehicle further ahead it
-    also overlaps every vehicle in between.
+    Adjacent pairs in the sorted order suffice for the per-env flag: if a follower overlaps a
+    vehicle further ahead, so does the vehicle just ahead of it. They do not for the per-vehicle
+    mask (a follower can reach past a short vehicle into a long one), so the rare rows with a
+    collision get an all-pairs check. Positions are compared as they are (not as sort keys with a
+    lane offset) so that the boundary case ``front + d == rear`` is exact in both lanes.
     """
     rows = np.arange(x.shape[0])[:, None]
     xs, ls = x[rows, order], length[rows, order]
@@ -77,16 +80,23 @@ def collisions(order: np.ndarray, x, length, lane, active, d: float):
     hit = pair.any(axis=1)
     crashed = None
     if np.count_nonzero(hit):
+        h = np.nonzero(hit)[0]
+        xh, rear_h, ah = x[h], x[h] - length[h], active[h]
+        same = (lane[h][:, :, None] == lane[h][:, None, :]) & ah[:, :, None] & ah[:, None, :]
+        same &= ~np.eye(x.shape[1], dtype=bool)[None]
+        # pair[i, j]: follower i (front not ahead of j's) reaches within d of leader j's rear
+        pairs = same & (xh[:, :, None] <= xh[:, None, :]) & (xh[:, :, None] + d > rear_h[:, None])
         crashed = np.zeros(x.shape, dtype=bool)
-        both = np.zeros(x.shape, dtype=bool)
-        both[:, :-1] |= pair
-        both[:, 1:] |= pair
-        crashed[rows, order] = both
+        crashed[h] = pairs.any(axis=2) | pairs.any(axis=1)
     return hit, crashed
 
 
 def step(
-    state: State, instructions: np.ndarray, params: Params, freeze_done: bool = True
+    state: State,
+    instructions: np.ndarray,
+    params: Params,
+    freeze_done: bool = True,
+    check_collisions: bool = True,
 ) -> tuple[State, StepResult]:
     """Advance every env of the batch by one step.
 
@@ -97,6 +107,8 @@ def step(
         params: the scenario family.
         freeze_done: rows whose episode has already ended stay as they are (reward 0), so a
             batch can run until its last episode ends. ``False`` steps them anyway.
+        check_collisions: ``False`` skips collision detection (no collision reward, termination
+            or crash marks); only for :func:`rollout_emv`, where collisions no longer matter.
 
     Returns:
         The new state and a :class:`StepResult`.
@@ -118,7 +130,7 @@ def step(
         instructed_at = np.where(instr, state.t[:, None], instructed_at)
 
     # 2. Deceleration: reacting vehicles count down; reacted ones brake with b* + noise.
-    reacting = z & (reaction > 0)
+    reacting = z & (reaction > 0) & active  # a departed vehicle is inert
     if np.count_nonzero(reacting):
         reaction = reaction - reacting
     braking = z & ~reacting & active
@@ -144,7 +156,8 @@ def step(
         v_new = np.where(active, np.minimum(np.maximum(v + acc * dt, 0.0), vb), v)
     else:
         v_new = np.maximum(0.0, v - decel * dt)
-    lost = state.lost + np.where(active, state.v_b[:, None] * dt - (x_new - x), 0.0)
+    # (v_b - v) dt equals v_b dt - (x_new - x) but is exactly 0 for a vehicle at v_b.
+    lost = state.lost + np.where(active, (state.v_b[:, None] - v) * dt, 0.0)
 
     # 4. Pull-over: a stopped yielding lane-0 vehicle moves to lane 1 at its position.
     pull = active & z & (lane == 0) & (v_new == 0.0)
@@ -157,9 +170,15 @@ def step(
     active_new = state.real & ~departed
 
     # 6. Collision, per lane, between on-segment vehicles.
-    order = sort_order(x_new, lane_new, active_new, L)
-    hit, crashed_now = collisions(order, x_new, state.length, lane_new, active_new,
-                                  params.safety_gap)
+    # (Rows already done are frozen below, overlaps included.)
+    if check_collisions:
+        order = sort_order(x_new, lane_new, active_new, L)
+        hit, crashed_now = collisions(order, x_new, state.length, lane_new, active_new,
+                                      params.safety_gap)
+    else:
+        order = sort_order(x_new, lane_new, active_new, L) if params.car_following == "idm" \
+            else state.order
+        hit, crashed_now = np.zeros(state.t.shape, dtype=bool), None
 
     # 7. The EMV (SPEC 7): IDM behind the nearest lane-0 vehicle ahead, never overlapping it.
     lane0_new = active_new & (lane_new == 0)
@@ -289,7 +308,9 @@ def rollout_emv(state: State, params: Params, max_steps: int | None = None) -> S
     if not pending.any():
         return state
     if max_steps is None:
-        max_steps = 10 * int(state.t_max.max()) + 100
+        # from the paper's bound, not t_max: a small max_steps override must not cut it short
+        bound = int(np.ceil(params.road_length / (state.v_b.min() * params.dt)))
+        max_steps = 10 * max(int(state.t_max.max()), bound) + 100
     emv_pass = state.emv_pass_time.copy()
     free = pending & (state.n_lane0 == 0)
     if free.any():
@@ -308,26 +329,37 @@ def rollout_emv(state: State, params: Params, max_steps: int | None = None) -> S
     if blocked.any():
         idx = np.nonzero(blocked)[0]
         sub = take(state, idx)
+        if not params.pullover_requires_gap:
+            # Lane 1 can no longer affect the EMV: lane-0 vehicles follow (IDM) or ignore
+            # (constant speed) lane-0 leaders only, and pull over whatever lane 1 holds.
+            sub = sub.replace(departed=sub.departed | (sub.real & (sub.lane == 1)))
         quiet = _no_termination(params)
-        for _ in range(max_steps):
-            prev = sub
-            sub, _res = step(sub, no_instructions(sub), quiet, freeze_done=False)
-            emv_pass[idx] = sub.emv_pass_time
-            # Rows still waiting whose state no longer changes are stuck for good (for example a
-            # stopped lane-0 vehicle that can never find a gap): their EMV never passes.
-            moving = (
-                (sub.x != prev.x).any(axis=1)
-                | (sub.v != prev.v).any(axis=1)
-                | (sub.lane != prev.lane).any(axis=1)
-                | (sub.reaction != prev.reaction).any(axis=1)
-                | (sub.emv_x != prev.emv_x)
-                | (sub.emv_v != prev.emv_v)
+        prev = sub
+        for i in range(max_steps):
+            sub, _res = step(
+                sub, no_instructions(sub), quiet, freeze_done=False, check_collisions=False
             )
-            keep = np.isnan(sub.emv_pass_time) & moving
-            if not keep.any():
+            emv_pass[idx] = sub.emv_pass_time
+            waiting = np.isnan(sub.emv_pass_time)
+            if i % 20 == 19:
+                # Rows whose state no longer changes are stuck for good (a stopped lane-0
+                # vehicle that can never find a gap): their EMV never passes.
+                waiting &= (
+                    (sub.x != prev.x).any(axis=1)
+                    | (sub.v != prev.v).any(axis=1)
+                    | (sub.lane != prev.lane).any(axis=1)
+                    | (sub.reaction != prev.reaction).any(axis=1)
+                    | (sub.emv_x != prev.emv_x)
+                    | (sub.emv_v != prev.emv_v)
+                )
+            if not waiting.any():
                 break
-            if not keep.all():
-                sub, idx = take(sub, np.nonzero(keep)[0]), idx[keep]
+            if not waiting.all():
+                sub, idx = take(sub, np.nonzero(waiting)[0]), idx[waiting]
+            if i % 20 == 19:
+                prev = sub
+            elif not waiting.all():
+                prev = take(prev, np.nonzero(waiting)[0])
     return state.replace(emv_pass_time=emv_pass)
 
 

@@ -43,7 +43,9 @@ METRICS = (
 )
 
 
-def episode_metrics(state: State, params: Params, complete_emv: bool = True) -> dict[str, np.ndarray]:
+def episode_metrics(
+    state: State, params: Params, complete_emv: bool = True
+) -> dict[str, np.ndarray]:
     """The SPEC 7 metrics of every episode in ``state`` (normally at episode end), ``(B,)`` each.
 
     Args:
@@ -80,7 +82,8 @@ def row(metrics: dict[str, np.ndarray], i: int) -> dict[str, float | int | bool]
 
 
 def _t975(df: int) -> float:
-    """Two-sided 95% Student-t quantile (Cornish-Fisher expansion; error < 1e-3 for df >= 3)."""
+    """Two-sided 95% Student-t quantile (table for df <= 4, then the Cornish-Fisher expansion
+    to fourth order: error < 5e-4 for df >= 5)."""
     if df <= 0:
         return math.nan
     table = {1: 12.706, 2: 4.303, 3: 3.182, 4: 2.776}
@@ -90,7 +93,8 @@ def _t975(df: int) -> float:
     g1 = (z**3 + z) / 4
     g2 = (5 * z**5 + 16 * z**3 + 3 * z) / 96
     g3 = (3 * z**7 + 19 * z**5 + 17 * z**3 - 15 * z) / 384
-    return z + g1 / df + g2 / df**2 + g3 / df**3
+    g4 = (79 * z**9 + 776 * z**7 + 1482 * z**5 - 1920 * z**3 - 945 * z) / 92160
+    return z + g1 / df + g2 / df**2 + g3 / df**3 + g4 / df**4
 
 
 def mean_ci(values: np.ndarray) -> tuple[float, float, int]:

@@ -146,7 +146,7 @@ class Params:
 
     # Derived values -------------------------------------------------------------------------
     @property
-    def K(self) -> int:  # noqa: N802 - the SPEC's symbol
+    def K(self) -> int:
         """Number of slots."""
         return self.max_vehicles
 
@@ -167,7 +167,9 @@ class Params:
         if self.max_steps is not None:
             return np.full(np.shape(v_b), self.max_steps, dtype=np.int32)
         # The small tolerance keeps 150 / (5 * 0.2) at 150, not 151, despite rounding.
-        return np.ceil(self.road_length / (np.asarray(v_b) * self.dt) - 1e-9).astype(np.int32)
+        # Clipped so that a tiny v_b cannot overflow int32 (and truncate at once).
+        steps = np.ceil(self.road_length / (np.asarray(v_b) * self.dt) - 1e-9)
+        return np.minimum(steps, np.iinfo(np.int32).max).astype(np.int32)
 
 
 PRESETS = ("paper", "su2020ev_code", "multi_agent_dqjl_code", "realistic")

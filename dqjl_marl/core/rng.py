@@ -36,12 +36,20 @@ _STREAM_SHIFT = np.uint64(40)
 
 
 def mix64(x: np.ndarray) -> np.ndarray:
-    """SplitMix64 finaliser on a uint64 array (wrapping arithmetic)."""
-    with np.errstate(over="ignore"):
-        z = x + _GOLDEN
-        z = (z ^ (z >> _S30)) * _M1
-        z = (z ^ (z >> _S27)) * _M2
-        return z ^ (z >> _S31)
+    """SplitMix64 finaliser on a uint64 array (wrapping arithmetic).
+
+    Array arithmetic on uint64 wraps silently; only 0-d inputs could warn, so they are promoted to
+    1-d and back (``np.errstate`` would cost ~3 us per call in the hot path).
+    """
+    x = np.asarray(x, dtype=np.uint64)
+    scalar = x.ndim == 0
+    if scalar:
+        x = x.reshape(1)
+    z = x + _GOLDEN
+    z = (z ^ (z >> _S30)) * _M1
+    z = (z ^ (z >> _S27)) * _M2
+    z = z ^ (z >> _S31)
+    return z.reshape(()) if scalar else z
 
 
 def keys_from_seeds(seeds: np.ndarray | list[int] | int) -> np.ndarray:
@@ -55,15 +63,16 @@ def keys_from_generator(rng: np.random.Generator, size: int) -> np.ndarray:
     return rng.integers(0, np.iinfo(np.uint64).max, size=size, dtype=np.uint64, endpoint=True)
 
 
-def bits(key: np.ndarray, stream: int, step: np.ndarray | int, slot: np.ndarray | int) -> np.ndarray:
+def bits(
+    key: np.ndarray, stream: int, step: np.ndarray | int, slot: np.ndarray | int
+) -> np.ndarray:
     """64 random bits for each ``(key, stream, step, slot)`` (broadcast together)."""
     counter = (
         (np.uint64(stream) << _STREAM_SHIFT)
         | (np.asarray(step, dtype=np.uint64) << _STEP_BITS)
         | np.asarray(slot, dtype=np.uint64)
     )
-    with np.errstate(over="ignore"):
-        return mix64(np.asarray(key, dtype=np.uint64) ^ mix64(counter))
+    return mix64(np.asarray(key, dtype=np.uint64) ^ mix64(counter))
 
 
 def uniform(key, stream, step, slot) -> np.ndarray:

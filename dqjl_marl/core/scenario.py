@@ -6,6 +6,7 @@ All functions are batched: one call builds ``B`` episodes, each from its own 64-
 
 from __future__ import annotations
 
+import itertools
 import json
 import math
 from collections.abc import Mapping, Sequence
@@ -38,7 +39,7 @@ def _as_batch(value: Any, batch: int, name: str, dtype: type) -> np.ndarray:
 
 
 def n_from_spacing(params: Params, spacing: float | np.ndarray) -> np.ndarray:
-    """Vehicles for a spacing ``s = L / n`` [m/veh] (both lanes counted), rounded to the nearest n."""
+    """Vehicles for a spacing ``s = L / n`` [m/veh] (both lanes counted), rounded to nearest."""
     s = np.asarray(spacing, dtype=np.float64)
     if np.any(~np.isfinite(s)) or np.any(s <= 0):
         raise ScenarioError(f"spacing must be > 0 m/veh, got {spacing!r}")
@@ -192,7 +193,8 @@ def _initial_state(
         t_max=params.t_max(v_b),
         key=keys.astype(np.uint64),
         emv_x=np.zeros(B),
-        emv_v=v_b.astype(np.float64).copy(),
+        # The EMV starts at v_b but never above its top speed (SPEC 7).
+        emv_v=np.minimum(v_b.astype(np.float64), params.emv_max_speed),
         emv_lead_rear=lead_rear,
         emv_lead_v=lead_v,
         emv_pass_time=nan,
@@ -260,7 +262,7 @@ def _check_exact(params: Params, spec: Mapping[str, Any], where: str) -> dict[st
     for ln in (0, 1):
         idx = np.nonzero(out["lane"] == ln)[0]
         idx = idx[np.argsort(out["x"][idx])]
-        for a, b in zip(idx[:-1], idx[1:], strict=True):
+        for a, b in itertools.pairwise(idx):
             if out["x"][a] + params.safety_gap > rear[b]:
                 raise ScenarioError(
                     f"{where}: infeasible scenario: vehicles {a} and {b} in lane {ln} overlap"
@@ -326,7 +328,7 @@ def to_exact(state: State, row: int = 0) -> dict[str, Any]:
 
 
 def load_scenarios(path: str | Path) -> list[dict[str, Any]]:
-    """Exact scenarios from a YAML or JSON file: one mapping, a list, or ``{"scenarios": [...]}``."""
+    """Exact scenarios from a YAML/JSON file: a mapping, a list, or ``{"scenarios": [...]}``."""
     path = Path(path)
     if not path.is_file():
         raise ScenarioError(f"scenario file not found: {path}")

@@ -132,8 +132,16 @@ def concat(states: list[State]) -> State:
     return State(**{name: np.concatenate([getattr(s, name) for s in states]) for name in FIELDS})
 
 
+def lane_span(road_length: float) -> float:
+    """Key distance between lanes in :func:`sort_keys`: more than any position difference."""
+    return 4.0 * road_length + 1e3
+
+
+def sort_keys(x: np.ndarray, lane: np.ndarray, active: np.ndarray, road_length: float):
+    """``lane * span + x`` for active slots, ``inf`` for the others (see :func:`sort_order`)."""
+    return np.where(active, lane * lane_span(road_length) + x, np.inf)
+
+
 def sort_order(x: np.ndarray, lane: np.ndarray, active: np.ndarray, road_length: float):
     """Slots sorted by (lane, x) ascending, inactive last: the neighbour-lookup permutation."""
-    span = 4.0 * road_length + 1e3
-    key = np.where(active, lane * span + x, np.inf)
-    return np.argsort(key, axis=1, kind="stable")
+    return np.argsort(sort_keys(x, lane, active, road_length), axis=1, kind="stable")

@@ -22,7 +22,7 @@ speed_max: 9.0
 max_steps: null           # null: the paper's bound T_max = ceil(L / (v_b dt))
 lane0_reward: -1.0        # reward per on-segment lane-0 vehicle per step
 collision_reward: -2000.0 # reward of a step with a collision (replaces the lane-0 term)
-terminate_on_collision: true
+terminate_on_collision: true  # end the episode (terminated) at the first collision
 car_following: none       # none (constant speed unless yielding, the paper) | idm
 idm_accel: 1.5            # IDM a [m/s^2] (used when car_following: idm)
 idm_min_gap: 1.0          # IDM s0 [m]

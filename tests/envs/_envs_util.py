@@ -1,0 +1,25 @@
+"""Helpers shared by the env tests."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+
+def same(a, b) -> bool:
+    """Deep equality of env outputs that treats NaN as equal to NaN (dicts, lists, arrays)."""
+    if isinstance(a, dict) or (hasattr(a, "keys") and hasattr(a, "__getitem__")):
+        return set(a.keys()) == set(b.keys()) and all(same(a[k], b[k]) for k in a)
+    if isinstance(a, list | tuple):
+        return len(a) == len(b) and all(same(x, y) for x, y in zip(a, b, strict=True))
+    if isinstance(a, np.ndarray) or isinstance(b, np.ndarray):
+        a, b = np.asarray(a), np.asarray(b)
+        return (
+            a.shape == b.shape
+            and a.dtype == b.dtype
+            and np.array_equal(a, b, equal_nan=a.dtype.kind == "f")
+        )
+    if isinstance(a, float) and isinstance(b, float) and math.isnan(a) and math.isnan(b):
+        return True
+    return type(a) is type(b) and a == b
