@@ -30,7 +30,8 @@ def main() -> None:
     for preset in ("paper", "realistic"):
         params = core.make_params(preset)
         state = core.sample(params, keys, n=args.n, v_b=args.v_b)
-        print(f"\n### `{preset}` (n = {args.n}, v_b = {args.v_b} m/s, {args.scenarios} scenarios)\n")
+        cell = f"n = {args.n}, v_b = {args.v_b} m/s, {args.scenarios} scenarios"
+        print(f"\n### `{preset}` ({cell})\n")
         print(
             "| policy | clear time [s] | lane 0 cleared | EMV passing time [s] | EMV blocked |"
             " collision rate [%] | return | vehicle delay [s] |"

@@ -33,7 +33,7 @@ the vehicle's rear (negative once the EMV front is past it) [m] and the EMV spee
 def central(state: State) -> np.ndarray:
     """``(B, K, 6)`` float32 centralized observation."""
     act = state.real & ~state.departed
-    obs = np.empty(state.x.shape + (6,), dtype=np.float32)
+    obs = np.empty((*state.x.shape, 6), dtype=np.float32)
     # Column by column into one float32 array: ~1.7x faster than stack + astype.
     for j, col in enumerate((state.x, state.lane, state.v, state.z, state.b_star, state.length)):
         np.multiply(col, act, out=obs[..., j], casting="unsafe")

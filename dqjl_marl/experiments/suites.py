@@ -54,7 +54,7 @@ class Suite:
                 f"suite {self.name!r}: a grid needs both v_b and one of spacing/n (or none of"
                 " them for the training distribution)"
             )
-        for name in ("spacing", "v_b"):
+        for name in ("spacing", "n", "v_b"):
             vals = getattr(self, name)
             if vals is not None and (not vals or any(not v > 0 for v in vals)):
                 raise ConfigError(f"suite {self.name!r}: {name} = {vals} must be non-empty, > 0")
@@ -121,7 +121,14 @@ def load_suite(name_or_path: str | Path) -> Suite:
     text = str(name_or_path)
     path = Path(text) if text.endswith((".yaml", ".yml")) or "/" in text else suite_path(text)
     suite = from_mapping(Suite, read_yaml(path), source=str(path))
-    suite.params()  # fail early on a bad preset
+    K = suite.params().max_vehicles  # fail early on a bad preset
+    for cell in suite.cells():  # ... and on a cell that can never be built
+        n = cell["n"]
+        if n is not None and not 1 <= n <= K:
+            raise ConfigError(
+                f"suite {suite.name!r} (in {path}): cell n = {n} (spacing {cell['spacing']}"
+                f" m/veh) is invalid; valid: 1 <= n <= K = {K}"
+            )
     return suite
 
 
