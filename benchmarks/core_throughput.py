@@ -5,7 +5,7 @@ after a short warm-up, under random valid actions:
 
 - ``core_B<B>``: ``core.step`` + ``observation.central`` + ``observation.action_mask`` on a batch
   of ``B`` episodes, uniformly random valid centralized actions, finished rows replaced every
-  step by freshly sampled episodes (``core.where``; their first observations are computed on
+  step by freshly sampled episodes (``core.replace_rows``; their first observations are computed on
   the new rows only); counts ``B`` env-steps per batch step.
 - ``gym_raw`` / ``gym_make``: ``CentralEnv`` directly and through ``gymnasium.make`` (env
   checker and order enforcing wrappers), uniformly random valid actions, reset at episode end;
@@ -82,8 +82,7 @@ def bench_core(params: core.Params, B: int, seconds: float, warmup: float, seed:
         if m:
             fresh = core.sample(params, core.keys_from_generator(rng, m))
             obs[done] = core.observation.central(fresh)  # first observations of the new episodes
-            pos = np.clip(np.cumsum(done) - 1, 0, m - 1)  # row -> its index among done rows
-            state = core.where(done, core.take(fresh, pos), state)
+            state = core.replace_rows(state, np.flatnonzero(done), fresh)
         box[0] = state
         return B
 

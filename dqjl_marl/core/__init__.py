@@ -34,7 +34,7 @@ from dqjl_marl.core.scenario import (
     sample,
     to_exact,
 )
-from dqjl_marl.core.state import State, concat, take, where
+from dqjl_marl.core.state import State, concat, replace_rows, take, where
 
 __all__ = [
     "METRICS",
@@ -59,6 +59,7 @@ __all__ = [
     "no_instructions",
     "observation",
     "paired_reduction",
+    "replace_rows",
     "rng",
     "rollout_emv",
     "sample",

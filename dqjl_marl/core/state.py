@@ -122,6 +122,20 @@ def where(mask: np.ndarray, new: State, old: State) -> State:
     return State(**out)
 
 
+def replace_rows(state: State, rows: np.ndarray, sub: State) -> State:
+    """``state`` with batch rows ``rows`` replaced by the rows of ``sub`` (same order).
+
+    The partial reset of batched envs: cheaper than :func:`where` with a full-size ``new`` when
+    only a few rows change (one copy and a scatter per field instead of a gather and a select).
+    """
+    out = {}
+    for name in FIELDS:
+        a = getattr(state, name).copy()
+        a[rows] = getattr(sub, name)
+        out[name] = a
+    return State(**out)
+
+
 def take(state: State, rows: np.ndarray | slice | list[int]) -> State:
     """The sub-batch of ``rows``."""
     return State(**{name: getattr(state, name)[rows] for name in FIELDS})
