@@ -1,0 +1,580 @@
+"""One SUMO episode from a core scenario (SPEC 11), returning the SPEC 7 metric names.
+
+How the core scenario is put into SUMO (the choices are documented in ``docs/results_sumo.md``):
+
+- **Insertion.** Every non-EMV gets its own vType (length ``l_i``, ``decel = b*_i``, top speed
+  ``v_b``, SUMO's default Krauss car-following with ``minGap = idm_min_gap``,
+  ``tau = idm_headway``, ``accel = idm_accel``, dawdling ``sigma`` 0 by default so that a free
+  vehicle drives at exactly ``v_b`` as in the MDP) and is inserted at its exact front position,
+  lane and speed with ``--insertion-checks none``. SUMO inserts vehicles at the end of its first
+  step, so the harness runs that step before model time ``t = 0`` starts.
+- **EMV.** ``vClass="emergency"``, length ``emv_length``, SUMO's IDM with the core's EMV
+  parameters, top speed ``emv_max_speed`` (10 m/s), starting at ``v_b`` in the EMV lane with its
+  front exactly at the start of the study edge: it is inserted on the approach edge at
+  ``departPos`` = the approach length (SUMO positions are fronts), its body still on the approach.
+  It keeps its lane (lane-change mode 0) except for ``bluelight``, whose device steers it.
+- **Non-EMV lane changes.** Off by default (lane-change mode 0), as in the MDP, where a vehicle
+  only leaves its lane by pulling over; ``SumoConfig.lane_changes`` gives SUMO's LC2013 back.
+- **A yield.** On an instruction at step ``t`` the reaction time ``r`` is drawn exactly as the
+  core draws it (``rng.geometric(key, REACTION, t, slot, dt / 2.3 s)``); from step ``t + r`` the
+  vehicle brakes with the core's per-step deceleration ``max(0, b* + eps)`` (same noise draws,
+  ``eps ~ N(0, sigma_lane)``) commanded with ``setSpeed`` (speed mode 27: SUMO's safe speed still
+  applies, its comfortable-deceleration cap does not), and ``setSpeed(0)`` holds it once stopped
+  (``slowDown`` would let it speed up again).
+- **Pull-over.** A stopped, yielding EMV-lane vehicle gets a roadside **parking stop** at its
+  position (``setStop(..., flags=PARKING)``): it leaves the lane for the shoulder at once,
+  whether or not the curb lane has a gap (SUMO never changes lanes into a lane without a gap).
+  In the MDP it lands in lane 1; here it is off both lanes, so it can never collide there. For the
+  closed-loop policies a parked vehicle is shown in lane 1 at its position, as the MDP shows it.
+  ``SumoConfig(pullover="lane_change")`` uses a gap-respecting TraCI lane change instead (the
+  paper's ``changeLane``): it may wait for ever next to stopped curb-lane vehicles.
+- **Metrics.** ``emv_passing_time``: EMV front from 0 to L, interpolated within the step;
+  ``clear_time``: first time no on-segment vehicle is in the EMV lane (NaN if not before the EMV
+  passes; ``bluelight`` vehicles never leave their lane, they shift sideways); ``collided``: a
+  SUMO collision (gap below zero: ``--collision.mingap-factor 0``, action ``warn``);
+  ``n_instructed``; ``vehicle_delay``: time lost by the non-EMVs against ``v_b`` while on the
+  segment until the EMV passes. Extra: ``n_emergency_brakes``, ``n_collisions``, ``sim_steps``.
+
+libsumo is the default backend (one simulation per process, no socket); traci on request. The
+:class:`Session` starts SUMO once per process and ``load()``s every further episode.
+"""
+
+from __future__ import annotations
+
+import atexit
+import hashlib
+import math
+import os
+import tempfile
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from dqjl_marl.core import rng
+from dqjl_marl.core.emv import lane0_leader
+from dqjl_marl.core.params import Params
+from dqjl_marl.core.state import State, sort_order
+from dqjl_marl.sumo.network import (
+    APPROACH,
+    EXIT,
+    STUDY,
+    SUMO_LANE,
+    NetSpec,
+    SumoNotAvailable,
+    build_network,
+    cache_root,
+    sumo_binary,
+    sumo_version,
+)
+
+BACKENDS = ("libsumo", "traci")
+PULLOVERS = ("park", "lane_change")
+#: Lane-change mode of a TraCI pull-over request that respects the speed and brake gaps of others.
+_LC_RESPECT_GAPS = 512
+_ROUTE = "r0"  # the EMV's route: approach, study, exit
+_ROUTE_STUDY = "r1"  # the non-EMVs' route: study, exit
+EMV_ID = "emv"
+#: SUMO speed mode of a yielding vehicle: safe speed, max accel, right of way, red lights
+#: (31 without bit 2, so the commanded braking may exceed the vType's comfortable decel).
+_YIELD_SPEED_MODE = 27
+_STOP_PARKING = 1
+
+
+@dataclass(frozen=True)
+class SumoConfig:
+    """Settings of the SUMO side of the validation. Units in brackets."""
+
+    backend: str = "libsumo"
+    """``libsumo`` (default, in-process) or ``traci`` (socket, ``traci.start`` once)."""
+    sigma: float = 0.0
+    """Krauss dawdling of the non-EMVs (0: a free vehicle keeps ``v_b``, as the MDP)."""
+    lane_changes: bool = False
+    """Let SUMO's lane-change model move non-yielding non-EMVs (default: keep lanes, as the MDP)."""
+    pullover: str = "park"
+    """How a stopped EMV-lane yielder leaves the lane: ``park`` (a roadside parking stop, always
+    possible) or ``lane_change`` (a TraCI lane change to the curb lane that respects the gaps of
+    others, as SUMO's ``changeLane`` in the paper: it waits, blocking the EMV, while there is no
+    gap)."""
+    lateral_resolution: float = 0.4
+    """Sublane resolution [m] used by ``bluelight`` (the device needs the sublane model)."""
+    emergency_decel: float = 9.0
+    """Emergency deceleration of every non-EMV [m/s^2]."""
+    max_time: float | None = None
+    """Episode time limit [s]; None: ``3 L / v_b + 60 s``. The EMV has passed long before."""
+    approach_length: float = 100.0
+    """Approach edge [m]."""
+    exit_length: float = 300.0
+    """Exit edge [m]."""
+
+    def __post_init__(self) -> None:
+        if self.backend not in BACKENDS:
+            raise ValueError(f"SUMO backend {self.backend!r} is invalid; valid: {BACKENDS}")
+        if not self.sigma >= 0 or self.sigma > 1:
+            raise ValueError(f"sigma = {self.sigma!r} is invalid; valid: [0, 1]")
+        if self.pullover not in PULLOVERS:
+            raise ValueError(f"pullover = {self.pullover!r} is invalid; valid: {PULLOVERS}")
+        if not 0 < self.lateral_resolution <= 0.4:
+            raise ValueError(
+                f"lateral_resolution = {self.lateral_resolution!r} is invalid; valid: (0, 0.4] m"
+            )
+        if self.max_time is not None and not self.max_time > 0:
+            raise ValueError(f"max_time = {self.max_time!r} is invalid; valid: > 0 s or None")
+
+    def net_spec(self, params: Params) -> NetSpec:
+        return NetSpec(params.road_length, self.approach_length, self.exit_length)
+
+
+# --------------------------------------------------------------------------------------------
+# Session: SUMO started once per process, load() per episode
+# --------------------------------------------------------------------------------------------
+
+
+def _import_backend(backend: str) -> Any:
+    try:
+        if backend == "libsumo":
+            import libsumo
+
+            return libsumo
+        import traci
+
+        return traci
+    except ImportError as exc:
+        raise SumoNotAvailable(
+            f"the SUMO backend {backend!r} is not installed: pip install {backend} "
+            "(pinned in constraints.txt)"
+        ) from exc
+
+
+class Session:
+    """A SUMO process (libsumo: this process) reused for many episodes with ``load()``."""
+
+    def __init__(self, backend: str = "libsumo") -> None:
+        if backend not in BACKENDS:
+            raise ValueError(f"SUMO backend {backend!r} is invalid; valid: {BACKENDS}")
+        self.backend = backend
+        self._mod = _import_backend(backend)
+        self._started = False
+        self._label = f"dqjl-{os.getpid()}-{id(self)}"
+        self.api: Any = None
+        self.version = sumo_version()
+        self.start_time = math.nan
+
+    def run(self, args: list[str]) -> None:
+        """Start SUMO with ``args`` (first time) or reload it with them."""
+        binary = str(sumo_binary("sumo"))  # a clear error when the binary is missing
+        if not self._started:
+            t0 = time.perf_counter()
+            if self.backend == "libsumo":
+                self._mod.start([binary, *args])
+                self.api = self._mod
+            else:
+                self._mod.start([binary, *args], label=self._label)
+                self.api = self._mod.getConnection(self._label)
+            self._started = True
+            self.start_time = time.perf_counter() - t0
+        else:
+            self.api.load(args)
+
+    def close(self) -> None:
+        if self._started:
+            try:
+                self.api.close()
+            except Exception:
+                pass
+            self._started = False
+
+    def __enter__(self) -> Session:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
+_SESSIONS: dict[str, Session] = {}
+
+
+def session(backend: str = "libsumo") -> Session:
+    """The process-wide session of ``backend`` (created on first use)."""
+    if backend not in _SESSIONS:
+        if not _SESSIONS:
+            atexit.register(close_sessions)
+        _SESSIONS[backend] = Session(backend)
+    return _SESSIONS[backend]
+
+
+def close_sessions() -> None:
+    for s in _SESSIONS.values():
+        s.close()
+    _SESSIONS.clear()
+
+
+# --------------------------------------------------------------------------------------------
+# Files: route file with the EMV type (cached by content)
+# --------------------------------------------------------------------------------------------
+
+_ROUTES = """<routes>
+  <vType id="emv_type" vClass="emergency" guiShape="emergency" length="{length}" width="2.0"
+         minGap="{min_gap}" maxSpeed="{vmax}" speedFactor="1" speedDev="0" accel="{accel}"
+         decel="{decel}" emergencyDecel="9" sigma="0" tau="{tau}" carFollowModel="IDM"
+         latAlignment="arbitrary">
+    <param key="device.bluelight.reaction-prob-near" value="{prob}"/>
+    <param key="device.bluelight.reaction-prob-far" value="{prob}"/>
+  </vType>
+  <route id="{route}" edges="{a} {s} {e}"/>
+  <route id="{route1}" edges="{s} {e}"/>
+</routes>
+"""
+
+
+def _write_once(folder: Path, name: str, text: str) -> Path:
+    digest = hashlib.sha256(text.encode()).hexdigest()[:12]
+    path = folder / f"{name}-{digest}.xml"
+    if not path.is_file():
+        folder.mkdir(parents=True, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(dir=folder, prefix=".tmp-")
+        with os.fdopen(fd, "w") as fh:
+            fh.write(text)
+        os.replace(tmp, path)
+    return path
+
+
+def route_file(params: Params, cache: Path | None = None) -> Path:
+    """Route file with the EMV vType (bluelight reaction probability 1 / reaction_mean per s)."""
+    text = _ROUTES.format(
+        length=params.emv_length, min_gap=params.emv_min_gap, vmax=params.emv_max_speed,
+        accel=params.emv_accel, decel=params.emv_decel, tau=params.emv_headway,
+        prob=f"{1.0 / params.reaction_mean:.6f}", route=_ROUTE, route1=_ROUTE_STUDY,
+        a=APPROACH, s=STUDY, e=EXIT,
+    )
+    return _write_once(Path(cache) if cache else cache_root() / "routes", "routes", text)
+
+
+# --------------------------------------------------------------------------------------------
+# Controllers (what a system does each step) and the episode result
+# --------------------------------------------------------------------------------------------
+
+
+class Controller:
+    """Decides the yield instructions of one episode (see :mod:`dqjl_marl.sumo.systems`).
+
+    ``needs_state``: build the live core state every step for :meth:`instruct`.
+    ``bluelight``: run SUMO's ``device.bluelight`` on the EMV (sublane model) instead.
+    """
+
+    name = "controller"
+    needs_state = False
+    bluelight = False
+
+    def reset(self, state: State, params: Params) -> None:
+        """Called before the episode with the core's initial state (batch of one)."""
+
+    def instruct(self, t: int, live: State | None, params: Params) -> np.ndarray:
+        """(K,) bool: the vehicles told to yield at step ``t``."""
+        raise NotImplementedError
+
+
+@dataclass
+class EpisodeResult:
+    """Metrics (SPEC 7 names where they make sense in SUMO) and the episode's records."""
+
+    metrics: dict[str, float | int | bool]
+    instructed_at: np.ndarray
+    """(K,) step of each slot's instruction, -1 if never (the T* actually applied)."""
+    wall_s: float
+    info: dict[str, Any] = field(default_factory=dict)
+    trajectory: dict[str, np.ndarray] | None = None
+
+
+def _subscribe_vars():
+    import traci.constants as tc
+
+    return (tc.VAR_ROAD_ID, tc.VAR_LANEPOSITION, tc.VAR_LANE_INDEX, tc.VAR_SPEED, tc.VAR_STOPSTATE)
+
+
+def run_episode(
+    state: State,
+    params: Params,
+    controller: Controller,
+    config: SumoConfig | None = None,
+    sess: Session | None = None,
+    record: bool = False,
+    on_step: Callable[[int, Any], None] | None = None,
+) -> EpisodeResult:
+    """Simulate one scenario in SUMO under ``controller``.
+
+    Args:
+        state: the core's initial state of the scenario (a batch of one; use
+            ``core.take(state, [i])`` for row ``i``). Its episode key seeds the reaction and
+            braking draws (as in the core) and SUMO's own random number generator.
+        params: the scenario family (``road_length``, ``dt``, the EMV, ...).
+        controller: the system (see :func:`dqjl_marl.sumo.systems.make_system`).
+        config: SUMO settings (default :class:`SumoConfig`).
+        sess: the SUMO session (default: the process-wide one of ``config.backend``).
+        record: keep per-step arrays (x, lane, v, emv_x) in the result.
+        on_step: debugging hook ``on_step(t, api)`` called before each step.
+
+    Returns:
+        An :class:`EpisodeResult`.
+    """
+    if state.batch_size != 1:
+        raise ValueError(f"run_episode takes one scenario (batch of 1), got {state.batch_size}")
+    cfg = config or SumoConfig()
+    sess = sess or session(cfg.backend)
+    spec = cfg.net_spec(params)
+    net = build_network(spec)
+    routes = route_file(params)
+    t_wall = time.perf_counter()
+    dt, L, K = params.dt, params.road_length, state.n_slots
+    key = state.key[:1]
+    v_b = float(state.v_b[0])
+    sumo_seed = int(key[0] % np.uint64(2**31 - 1))
+
+    args = [
+        "-n", str(net), "-r", str(routes),
+        "--step-length", f"{dt}",
+        "--begin", "0",
+        "--seed", str(sumo_seed),
+        "--insertion-checks", "none",
+        "--collision.action", "warn",
+        "--collision.mingap-factor", "0",
+        "--collision.check-junctions", "false",
+        "--time-to-teleport", "-1",
+        "--default.speeddev", "0",
+        "--no-step-log", "true",
+        "--no-warnings", "true",
+        "--duration-log.disable", "true",
+    ]
+    if controller.bluelight:
+        args += [
+            "--lateral-resolution", f"{cfg.lateral_resolution}",
+            "--device.bluelight.explicit", EMV_ID,
+            "--device.bluelight.reactiondist", f"{params.siren_range}",
+        ]
+    sess.run(args)
+    api = sess.api
+    veh, vt = api.vehicle, api.vehicletype
+
+    # Insert the scenario (slot k is vehicle "v<k>", its own vType "t<k>").
+    real = state.real[0]
+    slots = np.nonzero(real)[0]
+    ids = [f"v{k}" for k in range(K)]
+    lane0 = state.lane[0].astype(int)
+    x0, length, b_star = state.x[0], state.length[0], state.b_star[0]
+    lc_mode = 1621 if (cfg.lane_changes or controller.bluelight) else 0
+    for k in slots:
+        tid = f"t{k}"
+        vt.copy("DEFAULT_VEHTYPE", tid)
+        vt.setLength(tid, float(length[k]))
+        vt.setMaxSpeed(tid, v_b)
+        vt.setDecel(tid, float(b_star[k]))
+        vt.setApparentDecel(tid, float(b_star[k]))
+        vt.setEmergencyDecel(tid, max(cfg.emergency_decel, float(b_star[k])))
+        vt.setAccel(tid, params.idm_accel)
+        vt.setMinGap(tid, params.idm_min_gap)
+        vt.setTau(tid, params.idm_headway)
+        vt.setImperfection(tid, cfg.sigma)
+        vt.setSpeedFactor(tid, 1.0)
+        vt.setSpeedDeviation(tid, 0.0)
+        veh.add(ids[k], _ROUTE_STUDY, typeID=tid, depart="0", departLane=str(SUMO_LANE[lane0[k]]),
+                departPos=f"{x0[k]:.6f}", departSpeed=f"{v_b:.6f}")
+        if lc_mode != 1621:
+            veh.setLaneChangeMode(ids[k], lc_mode)
+    veh.add(EMV_ID, _ROUTE, typeID="emv_type", depart="0", departLane=str(SUMO_LANE[0]),
+            departPos=f"{spec.approach_length:.6f}", departSpeed=f"{v_b:.6f}")
+    if not controller.bluelight:
+        veh.setLaneChangeMode(EMV_ID, 0)
+    api.simulationStep()  # insertion happens at the end of SUMO's first step
+    present = set(veh.getIDList())
+    missing = [i for i in [*(ids[k] for k in slots), EMV_ID] if i not in present]
+    if missing:
+        raise RuntimeError(f"SUMO did not insert {missing} (exact insertion failed)")
+    svars = _subscribe_vars()
+    for vid in [*(ids[k] for k in slots), EMV_ID]:
+        veh.subscribe(vid, svars)
+    sub = veh.getSubscriptionResults
+    ROAD, POS, LANE, SPEED, STOP = svars
+
+    offsets = {APPROACH: -spec.approach_length, STUDY: 0.0, EXIT: L}
+    edge_length = {APPROACH: spec.approach_length, STUDY: L, EXIT: spec.exit_length}
+
+    # Per-slot episode records.
+    z = np.zeros(K, dtype=bool)
+    instructed_at = np.full(K, -1, dtype=np.int32)
+    brake_from = np.full(K, np.iinfo(np.int32).max, dtype=np.int64)
+    parked = np.zeros(K, dtype=bool)
+    park_asked = np.zeros(K, dtype=bool)
+    removed = np.zeros(K, dtype=bool)  # parked by removal (a stop could not be placed)
+    gone = ~real.copy()  # left the network (or padding)
+    x = x0.copy()
+    v = np.where(real, v_b, 0.0)
+    sumo_lane = np.array([SUMO_LANE[y] for y in lane0])
+    lost = np.zeros(K)
+    emv_x, emv_v = 0.0, v_b
+    emv_pass = math.nan
+    clear_time = math.nan
+    collided, n_coll, n_ebrake = False, 0, 0
+    max_time = cfg.max_time if cfg.max_time is not None else 3.0 * L / v_b + 60.0
+    max_steps = math.ceil(max_time / dt)
+    sig = (params.decel_noise_lane0, params.decel_noise_lane1)
+    p_react = params.reaction_p
+    controller.reset(state, params)
+    traj: dict[str, list] | None = (
+        {"x": [], "lane": [], "v": [], "emv_x": [], "z": []} if record else None
+    )
+
+    def model_lane() -> np.ndarray:
+        return np.where(parked, 1, np.where(sumo_lane == SUMO_LANE[0], 0, 1)).astype(np.int8)
+
+    def live_state(t: int) -> State:
+        lane = model_lane()
+        departed = real & (gone | (x - length > L))
+        active = real & ~departed
+        xs = np.where(real, x, 0.0)
+        vs = np.where(active, v, 0.0)
+        rear, lead_v = lane0_leader(xs[None], vs[None], length[None],
+                                    (active & (lane == 0))[None])
+        return state.replace(
+            x=xs[None], lane=lane[None], v=vs[None], z=z[None].copy(),
+            departed=departed[None], instructed_at=instructed_at[None].copy(),
+            order=sort_order(xs[None], lane[None], active[None], L),
+            t=np.array([t], dtype=np.int32), emv_x=np.array([emv_x]),
+            emv_v=np.array([emv_v]), emv_lead_rear=rear, emv_lead_v=lead_v,
+        )
+
+    t = 0
+    for t in range(max_steps):
+        # --- the system decides (state at model time t) ---------------------------------
+        on_seg = real & ~gone & (x - length <= L)
+        if not controller.bluelight:
+            live = live_state(t) if controller.needs_state else None
+            req = np.asarray(controller.instruct(t, live, params), dtype=bool).reshape(-1)[:K]
+            new = req & on_seg & ~z
+            if new.any():
+                cols = np.nonzero(new)[0]
+                draw = rng.geometric(np.repeat(key, cols.size), rng.REACTION, t, cols, p_react)
+                z[cols] = True
+                instructed_at[cols] = t
+                brake_from[cols] = t + draw
+        # --- yields: brake at b* + noise, hold at 0, park when stopped in the EMV lane -----
+        braking = z & ~gone & (t >= brake_from)
+        if braking.any():
+            for k in np.nonzero(braking)[0]:
+                vid = ids[k]
+                if parked[k]:
+                    continue
+                if v[k] <= 1e-9:
+                    veh.setSpeed(vid, 0.0)
+                    if sumo_lane[k] == SUMO_LANE[0] and not park_asked[k]:
+                        park_asked[k] = True
+                        if cfg.pullover == "lane_change":
+                            veh.setLaneChangeMode(vid, _LC_RESPECT_GAPS)
+                            veh.changeLane(vid, SUMO_LANE[1], 1e5)
+                            continue
+                        road = sub(vid)[ROAD]
+                        if not _park(veh, vid, road, int(sumo_lane[k]), sub(vid)[POS],
+                                     edge_length.get(road, 0.0)):
+                            veh.remove(vid)  # no stop possible here: off the road all the same
+                            parked[k] = removed[k] = True
+                    continue
+                lane_k = 0 if sumo_lane[k] == SUMO_LANE[0] else 1
+                eps = sig[lane_k] * float(rng.normal(key, rng.DECEL_NOISE, t, k)[0])
+                b = max(0.0, float(b_star[k]) + eps)
+                if t == brake_from[k]:
+                    veh.setSpeedMode(vid, _YIELD_SPEED_MODE)
+                    veh.setLaneChangeMode(vid, 0)
+                veh.setSpeed(vid, max(0.0, v[k] - b * dt))
+        if on_step is not None:
+            on_step(t, api)
+        # --- SUMO moves everybody ---------------------------------------------------------
+        api.simulationStep()
+        sim = api.simulation
+        nc = sim.getCollidingVehiclesNumber()
+        if nc:
+            collided, n_coll = True, n_coll + nc
+        n_ebrake += sim.getEmergencyStoppingVehiclesNumber()
+        x_prev = x.copy()
+        for k in slots:
+            if gone[k] or removed[k]:
+                continue
+            r = sub(ids[k])
+            if not r:
+                gone[k] = True
+                continue
+            road = r[ROAD]
+            if road in offsets:
+                x[k] = offsets[road] + r[POS]
+            v[k] = r[SPEED]
+            sumo_lane[k] = r[LANE]
+            if z[k] and not parked[k] and (r[STOP] & 2):  # bit 1: parking
+                parked[k] = True
+        lost += np.where(on_seg, v_b * dt - (x - x_prev), 0.0)
+        if controller.bluelight:  # the device marks the vehicles that reacted to the siren
+            for k in slots:
+                if instructed_at[k] < 0 and not gone[k] and veh.getParameter(ids[k],
+                                                                             "rescueLane"):
+                    instructed_at[k] = t
+        r = sub(EMV_ID)
+        ex_old = emv_x
+        if r:
+            emv_x = offsets.get(r[ROAD], math.nan) + r[POS]
+            emv_v = r[SPEED]
+        if math.isnan(emv_pass) and ex_old < L <= emv_x:
+            emv_pass = (t + (L - ex_old) / max(emv_x - ex_old, 1e-12)) * dt
+        lane_now = model_lane()
+        on_seg_new = real & ~gone & (x - length <= L)
+        if math.isnan(clear_time) and not (on_seg_new & (lane_now == 0)).any():
+            clear_time = (t + 1) * dt
+        if traj is not None:
+            traj["x"].append(x.copy())
+            traj["lane"].append(lane_now)
+            traj["v"].append(v.copy())
+            traj["emv_x"].append(emv_x)
+            traj["z"].append(z.copy())
+        if not math.isnan(emv_pass):
+            break
+    steps = t + 1
+    n = int(real.sum())
+    metrics: dict[str, float | int | bool] = {
+        "clear_time": clear_time,
+        "emv_passing_time": emv_pass,
+        "collided": bool(collided),
+        "n_instructed": int((instructed_at >= 0).sum()),
+        "vehicle_delay": float((np.maximum(lost, 0.0) * real).sum() / v_b / max(n, 1)),
+        "length": steps,
+        "n_vehicles": n,
+        "v_b": v_b,
+        "spacing": L / n,
+        "terminated": not math.isnan(emv_pass),
+        "truncated": math.isnan(emv_pass),
+        "n_collisions": n_coll,
+        "n_emergency_brakes": n_ebrake,
+        "n_parked": int(parked.sum()),
+    }
+    info = {"sumo_version": sess.version, "backend": sess.backend, "sumo_seed": sumo_seed,
+            "episode_key": int(key[0])}
+    trajectory = None
+    if traj is not None:
+        trajectory = {k: np.asarray(v_) for k, v_ in traj.items()}
+        trajectory["time"] = (np.arange(len(traj["x"])) + 1) * dt
+    return EpisodeResult(metrics, instructed_at, time.perf_counter() - t_wall, info, trajectory)
+
+
+def _park(veh: Any, vid: str, road: str, lane_index: int, pos: float, length: float) -> bool:
+    """A roadside parking stop where the stopped vehicle stands (it leaves its lane at once).
+
+    Returns False when SUMO refuses the stop (e.g. off the known edges); the caller then takes
+    the vehicle off the road by removing it.
+    """
+    if length <= 0:
+        return False
+    try:
+        veh.setStop(vid, road, pos=min(pos + 0.1, length), laneIndex=lane_index,
+                    duration=1e6, flags=_STOP_PARKING,
+                    startPos=max(0.0, min(pos - 0.5, length - 0.6)))
+    except Exception:
+        return False
+    return True
