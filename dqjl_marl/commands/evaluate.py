@@ -1,0 +1,43 @@
+"""``dqjl evaluate``: any policy on a scenario suite (per-episode CSV + summaries, resumable)."""
+
+from __future__ import annotations
+
+import typer
+
+from dqjl_marl.commands._common import user_errors
+
+
+def register(app: typer.Typer) -> None:
+    @app.command("evaluate")
+    def evaluate_cmd(
+        policy: str = typer.Option(
+            ..., "--policy", "-p",
+            help="registry name with optional options (planner:n_samples=8,horizon=40), or a"
+            " trained run directory",
+        ),
+        suite: str = typer.Option("paper_grid", "--suite", "-s", help="suite name or YAML path"),
+        out: str = typer.Option(None, "--out", "-o", help="output folder"),
+        workers: int = typer.Option(None, "--workers", "-w", help="processes (default: cores)"),
+        shield: str = typer.Option(
+            None, "--shield", help="safety shield: rule, rollout or rollout:THRESHOLD[,k=v]"
+        ),
+        preset: str = typer.Option(None, "--preset", help="run the suite under another preset"),
+        shard_size: int = typer.Option(30, "--shard-size", help="scenarios per shard"),
+        seed: int = typer.Option(0, "--seed", help="base seed of the policy's own randomness"),
+        baseline: str = typer.Option(
+            None, "--baseline", help="siren evaluation folder of the same suite (default: rerun)"
+        ),
+        progress: bool = typer.Option(True, "--progress/--no-progress"),
+    ) -> None:
+        """Evaluate a policy on a suite; writes episodes.csv, summary.{json,md}, cells.csv."""
+        with user_errors():
+            from dqjl_marl.experiments.evaluate import TABLE_HEADER, evaluate, table_row
+
+            res = evaluate(
+                policy, suite, out=out, workers=workers, shield=shield, preset=preset,
+                shard_size=shard_size, seed=seed, progress=progress, baseline=baseline,
+            )
+            typer.echo(TABLE_HEADER)
+            typer.echo("|" + "---|" * 8)
+            typer.echo(table_row(res.summary["meta"]["policy"], res.summary["overall"]))
+            typer.echo(f"wrote {res.out} ({res.computed_shards} shard(s) computed)")

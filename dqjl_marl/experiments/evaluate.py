@@ -1,0 +1,473 @@
+"""Evaluate any policy on a scenario suite: per-episode CSV, summaries with 95% CIs, resumable.
+
+Layout of an evaluation folder ``OUT``::
+
+    meta.json        policy spec, suite, preset, shield, shard size (a rerun must match)
+    episodes.csv     one row per finished scenario, appended shard by shard (whole rows)
+    summary.json     per cell and overall: mean, 95% CI half-width, n of every metric,
+                     and the paired EMV passing time reduction against ``siren``
+    summary.md       the same as markdown tables
+    cells.csv        the per-cell summary as CSV
+
+Shards are fixed ranges of the suite's scenario indices (``shard_size``), each run in a worker
+process (``spawn``-safe: workers receive only strings and integers). After each finished shard
+its rows are appended to ``episodes.csv`` in one write and flushed, so an interrupted evaluation
+resumes with the shards still missing; a torn last line (a crash inside the write) is dropped on
+resume. The policy of shard ``j`` is reset with ``seed + first index of the shard``, so results
+do not depend on the number of workers or on resuming.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+import math
+import os
+from collections.abc import Callable
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from dqjl_marl.config import ConfigError, parse_value
+from dqjl_marl.core import METRICS, make_params, mean_ci, paired_reduction
+from dqjl_marl.experiments.suites import Suite, load_suite
+
+ID_COLUMNS = ("index", "cell", "seed", "cell_n", "cell_spacing", "cell_v_b", "policy")
+COLUMNS = (*ID_COLUMNS, *METRICS)
+SUMMARY_METRICS = (
+    "emv_passing_time",
+    "clear_time",
+    "collided",
+    "vehicle_delay",
+    "return",
+    "n_instructed",
+)
+BOOL_METRICS = ("collided", "terminated", "truncated")
+
+
+# Policies from specs ------------------------------------------------------------------------
+def parse_policy_spec(spec: str) -> tuple[str, dict[str, Any]]:
+    """``"planner:n_samples=4,horizon=20"`` -> ``("planner", {"n_samples": 4, "horizon": 20})``.
+
+    A run directory (an existing folder) is returned as ``(path, {})``.
+    """
+    if Path(spec).is_dir():
+        return spec, {}
+    name, _, rest = spec.partition(":")
+    kwargs: dict[str, Any] = {}
+    for item in filter(None, rest.split(",")):
+        key, sep, val = item.partition("=")
+        if not sep or not key:
+            raise ConfigError(
+                f"policy option {item!r} in {spec!r} must look like key=value"
+                " (e.g. planner:n_samples=8,horizon=40)"
+            )
+        kwargs[key.strip()] = parse_value(val)
+    return name, kwargs
+
+
+def build_policy(spec: str, shield: str | None = None):
+    """The :class:`~dqjl_marl.policies.Policy` of ``spec``: a registry name with optional
+    ``:key=value,...`` options, or a trained run directory (``dqjl_marl.train.policy``);
+    wrapped in a shield (``rule``, ``rollout:0.05``) when given."""
+    from dqjl_marl.policies import REGISTRY, make_policy, make_shield
+
+    name, kwargs = parse_policy_spec(spec)
+    if Path(name).is_dir():
+        from dqjl_marl.train.policy import load_policy
+
+        policy = load_policy(name)
+    else:
+        if name not in REGISTRY:
+            raise ConfigError(
+                f"unknown policy {name!r}; available: {', '.join(sorted(REGISTRY))}, or a"
+                " trained run directory"
+            )
+        try:
+            policy = make_policy(name, **kwargs)
+        except TypeError as exc:
+            raise ConfigError(f"bad options for policy {name!r} in {spec!r}: {exc}") from None
+    if shield:
+        policy = make_shield(policy, shield)
+    return policy
+
+
+def policy_label(spec: str, shield: str | None = None) -> str:
+    name, _ = parse_policy_spec(spec)
+    label = Path(name).name if Path(name).is_dir() else spec
+    return f"{label}+shield({shield})" if shield else label
+
+
+# One shard ----------------------------------------------------------------------------------
+def run_shard(
+    suite_ref: str,
+    preset: str | None,
+    spec: str,
+    shield: str | None,
+    indices: list[int],
+    seed: int,
+) -> list[dict[str, Any]]:
+    """Evaluate the scenarios ``indices`` of a suite; one dict per episode (worker entry)."""
+    from dqjl_marl.policies import rollout
+
+    suite = load_suite(suite_ref)
+    params = make_params(preset) if preset else suite.params()
+    items = suite.items()
+    state = suite.build(indices, params=params)
+    policy = build_policy(spec, shield)
+    _, metrics, _ = rollout(params, policy, state, seed=seed)
+    label = policy_label(spec, shield)
+    rows = []
+    for j, i in enumerate(indices):
+        it = items[i]
+        row: dict[str, Any] = {
+            "index": i,
+            "cell": it["cell"],
+            "seed": it["seed"],
+            "cell_n": it["n"],
+            "cell_spacing": it["spacing"],
+            "cell_v_b": it["v_b"],
+            "policy": label,
+        }
+        for m in METRICS:
+            row[m] = metrics[m][j].item()
+        rows.append(row)
+    return rows
+
+
+# Files --------------------------------------------------------------------------------------
+def _atomic_write(path: Path, text: str) -> None:
+    tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
+    with open(tmp, "w", encoding="utf-8") as fh:
+        fh.write(text)
+        fh.flush()
+        os.fsync(fh.fileno())
+    os.replace(tmp, path)
+
+
+def _format(v: Any) -> str:
+    if v is None:
+        return ""
+    if isinstance(v, bool | np.bool_):
+        return str(int(v))
+    if isinstance(v, float) and math.isnan(v):
+        return "nan"
+    if isinstance(v, float):
+        return repr(v)
+    return str(v)
+
+
+def _rows_text(rows: list[dict[str, Any]], header: bool) -> str:
+    buf = io.StringIO()
+    w = csv.writer(buf, lineterminator="\n")
+    if header:
+        w.writerow(COLUMNS)
+    for r in rows:
+        w.writerow([_format(r[c]) for c in COLUMNS])
+    return buf.getvalue()
+
+
+def read_episodes(path: str | Path) -> list[dict[str, Any]]:
+    """The rows of an ``episodes.csv`` (numbers parsed; a torn or malformed line is dropped)."""
+    path = Path(path)
+    if not path.is_file():
+        return []
+    text = path.read_text(encoding="utf-8")
+    lines = text.split("\n")
+    if lines and lines[-1] != "":
+        lines = lines[:-1]  # torn last line: no newline after it
+    rows = []
+    reader = csv.reader(lines)
+    header = next(reader, None)
+    if header is None:
+        return []
+    if tuple(header) != COLUMNS:
+        raise ConfigError(
+            f"{path}: columns {header} differ from this version's {list(COLUMNS)}; use a new --out"
+        )
+    for rec in reader:
+        if len(rec) != len(COLUMNS):
+            continue
+        try:
+            rows.append({c: _parse(c, v) for c, v in zip(COLUMNS, rec, strict=True)})
+        except ValueError:
+            continue
+    return rows
+
+
+def _parse(col: str, v: str) -> Any:
+    if col == "policy":
+        return v
+    if v == "":
+        return None
+    if col in BOOL_METRICS:
+        return bool(int(v))
+    if col in ("index", "cell", "seed", "cell_n", "n_instructed", "length", "n_vehicles"):
+        return int(v)
+    return float(v)
+
+
+@dataclass
+class EvalResult:
+    out: Path
+    rows: list[dict[str, Any]]
+    summary: dict[str, Any]
+    computed_shards: int
+
+
+def _meta(suite: Suite, suite_ref: str, spec: str, shield, preset, shard_size, seed) -> dict:
+    return {
+        "suite": suite.name,
+        "suite_ref": suite_ref,
+        "n_scenarios": len(suite),
+        "policy": policy_label(spec, shield),
+        "policy_spec": spec,
+        "shield": shield,
+        "preset": preset or suite.preset,
+        "shard_size": shard_size,
+        "seed": seed,
+    }
+
+
+def evaluate(
+    spec: str,
+    suite_ref: str = "paper_grid",
+    out: str | Path | None = None,
+    workers: int | None = None,
+    shield: str | None = None,
+    preset: str | None = None,
+    shard_size: int = 30,
+    seed: int = 0,
+    indices: list[int] | None = None,
+    progress: bool = True,
+    baseline: str | Path | None = None,
+    shard_runner: Callable[..., list[dict[str, Any]]] | None = None,
+) -> EvalResult:
+    """Evaluate ``spec`` on a suite (see the module docstring for the outputs).
+
+    Args:
+        spec: policy spec (:func:`build_policy`).
+        suite_ref: a suite name or YAML path.
+        out: output folder (default ``runs/eval/<suite>/<policy>``).
+        workers: processes (default ``os.cpu_count()``); 1 runs in this process.
+        shield: shield spec or None.
+        preset: run the suite's scenarios under another preset (``realistic``).
+        shard_size: scenarios per shard (the unit of parallel work and of resuming).
+        seed: base seed of the policy's own randomness.
+        indices: evaluate only these scenario indices (default: the whole suite).
+        progress: show a tqdm bar.
+        baseline: an evaluation folder of ``siren`` on the same suite for the reduction; default:
+            ``siren`` is run here (a cheap rule) on the evaluated scenarios.
+        shard_runner: replaces :func:`run_shard` (tests count calls with it; in-process only).
+    """
+    suite = load_suite(suite_ref)
+    if preset:
+        make_params(preset)
+    build_policy(spec, shield)  # fail early on an unknown policy or bad options
+    if shard_size < 1:
+        raise ConfigError(f"shard_size = {shard_size} is invalid; valid: >= 1")
+    workers = os.cpu_count() or 1 if workers is None else workers
+    if workers < 1:
+        raise ConfigError(f"workers = {workers} is invalid; valid: >= 1")
+    label = policy_label(spec, shield)
+    safe_label = "".join(ch if ch.isalnum() or ch in "-_.+=" else "_" for ch in label)
+    out = Path(out) if out else Path("runs") / "eval" / suite.name / safe_label
+    out.mkdir(parents=True, exist_ok=True)
+    meta = _meta(suite, str(suite_ref), spec, shield, preset, shard_size, seed)
+    meta_path = out / "meta.json"
+    if meta_path.is_file():
+        old = json.loads(meta_path.read_text())
+        diff = {k: (old.get(k), v) for k, v in meta.items() if old.get(k) != v and k != "suite_ref"}
+        if diff:
+            raise ConfigError(
+                f"{out} holds an evaluation with other settings {diff} (old, new); use another"
+                " --out or delete it"
+            )
+    else:
+        _atomic_write(meta_path, json.dumps(meta, indent=2))
+
+    ep_path = out / "episodes.csv"
+    done_rows = read_episodes(ep_path)
+    # Rewrite the file if it had a torn line or duplicates (atomic), so appends stay clean.
+    by_index = {r["index"]: r for r in done_rows}
+    if ep_path.is_file() and (
+        len(by_index) != len(done_rows)
+        or not ep_path.read_bytes().endswith(b"\n")
+        or not done_rows
+    ):
+        clean = sorted(by_index.values(), key=lambda r: r["index"])
+        _atomic_write(ep_path, _rows_text(clean, True))
+    if not ep_path.is_file():
+        _atomic_write(ep_path, _rows_text([], True))
+
+    wanted = list(range(len(suite))) if indices is None else sorted(set(int(i) for i in indices))
+    shards: list[list[int]] = []
+    for start in range(0, len(suite), shard_size):
+        sh = [i for i in wanted if start <= i < start + shard_size]
+        if sh and not all(i in by_index for i in sh):
+            shards.append(sh)
+
+    def append(rows: list[dict[str, Any]]) -> None:
+        with open(ep_path, "a", encoding="utf-8") as fh:
+            fh.write(_rows_text(rows, False))
+            fh.flush()
+            os.fsync(fh.fileno())
+        for r in rows:
+            by_index[r["index"]] = r
+
+    bar = None
+    if progress and shards:
+        from tqdm.auto import tqdm
+
+        bar = tqdm(total=sum(len(s) for s in shards), desc=f"{label} on {suite.name}", unit="ep")
+    runner = shard_runner or run_shard
+    args = [(str(suite_ref), preset, spec, shield, sh, seed + sh[0]) for sh in shards]
+    try:
+        if workers == 1 or len(shards) <= 1 or shard_runner is not None:
+            for a in args:
+                append(runner(*a))
+                if bar is not None:
+                    bar.update(len(a[4]))
+        else:
+            import multiprocessing as mp
+
+            ctx = mp.get_context("spawn")
+            with ProcessPoolExecutor(max_workers=min(workers, len(shards)), mp_context=ctx) as ex:
+                futs = {ex.submit(run_shard, *a): a for a in args}
+                for f in as_completed(futs):
+                    append(f.result())
+                    if bar is not None:
+                        bar.update(len(futs[f][4]))
+    finally:
+        if bar is not None:
+            bar.close()
+
+    rows = sorted((by_index[i] for i in wanted if i in by_index), key=lambda r: r["index"])
+    base = _baseline(suite, suite_ref, preset, rows, baseline, label)
+    summary = summarize(rows, suite, base, meta)
+    write_summary(out, summary)
+    return EvalResult(out, rows, summary, len(shards))
+
+
+def _baseline(suite, suite_ref, preset, rows, baseline, label) -> dict[int, float] | None:
+    """Siren EMV passing times by scenario index (None if this *is* siren)."""
+    if label == "siren":
+        return {r["index"]: r["emv_passing_time"] for r in rows}
+    if baseline:
+        b = read_episodes(Path(baseline) / "episodes.csv")
+        meta = json.loads((Path(baseline) / "meta.json").read_text())
+        if meta.get("suite") != suite.name:
+            raise ConfigError(
+                f"baseline {baseline} is on suite {meta.get('suite')!r}, not {suite.name!r}"
+            )
+        return {r["index"]: r["emv_passing_time"] for r in b}
+    idx = [r["index"] for r in rows]
+    if not idx:
+        return None
+    res = run_shard(str(suite_ref), preset, "siren", None, idx, 0)
+    return {r["index"]: r["emv_passing_time"] for r in res}
+
+
+# Summaries ----------------------------------------------------------------------------------
+def _stats(rows: list[dict[str, Any]], base: dict[int, float] | None) -> dict[str, Any]:
+    out: dict[str, Any] = {"n": len(rows)}
+    for m in SUMMARY_METRICS:
+        vals = np.array([np.nan if r[m] is None else float(r[m]) for r in rows])
+        mean, ci, n = mean_ci(vals)
+        out[m] = {"mean": mean, "ci": ci, "n": n}
+    if base is not None:
+        pairs = [(base.get(r["index"]), r["emv_passing_time"]) for r in rows]
+        pairs = [(b, c) for b, c in pairs if b is not None]
+        b = np.array([p[0] for p in pairs], dtype=float)
+        c = np.array([p[1] for p in pairs], dtype=float)
+        red, ci, n = paired_reduction(b, c)
+        out["emv_reduction_vs_siren"] = {"mean": red, "ci": ci, "n": n}
+    return out
+
+
+def summarize(rows, suite: Suite, base, meta) -> dict[str, Any]:
+    """Overall and per-cell statistics of evaluated rows."""
+    cells = suite.cells()
+    per_cell = []
+    for c, cell in enumerate(cells):
+        sub = [r for r in rows if r["cell"] == c]
+        if sub:
+            per_cell.append({
+                "cell": c, "n_vehicles": cell["n"], "spacing": cell["spacing"],
+                "v_b": cell["v_b"], **_stats(sub, base),
+            })
+    return {"meta": meta, "overall": _stats(rows, base), "cells": per_cell}
+
+
+def _fmt(s: dict[str, float], digits: int = 2, scale: float = 1.0) -> str:
+    mean, ci = s["mean"] * scale, s["ci"] * scale
+    if not math.isfinite(mean):
+        return "-"
+    if not math.isfinite(ci):
+        return f"{mean:.{digits}f}"
+    return f"{mean:.{digits}f} ± {ci:.{digits}f}"
+
+
+TABLE_HEADER = (
+    "| policy | n | EMV passing time [s] | reduction vs siren [%] | clear time [s] |"
+    " collision rate [%] | vehicle delay [s] | return |"
+)
+
+
+def table_row(label: str, st: dict[str, Any]) -> str:
+    red = st.get("emv_reduction_vs_siren")
+    return (
+        f"| {label} | {st['n']} | {_fmt(st['emv_passing_time'])} | "
+        f"{_fmt(red, 1) if red else '-'} | {_fmt(st['clear_time'])} | "
+        f"{_fmt(st['collided'], 1, 100.0)} | {_fmt(st['vehicle_delay'])} | "
+        f"{_fmt(st['return'], 0)} |"
+    )
+
+
+def write_summary(out: Path, summary: dict[str, Any]) -> None:
+    meta = summary["meta"]
+    _atomic_write(out / "summary.json", json.dumps(summary, indent=2, default=float))
+    lines = [
+        f"# {meta['policy']} on {meta['suite']} ({meta['preset']})",
+        "",
+        "Means with 95% confidence half-widths over scenarios.",
+        "",
+        TABLE_HEADER,
+        "|" + "---|" * 8,
+        table_row("overall", summary["overall"]),
+        "",
+        "## Per cell",
+        "",
+        TABLE_HEADER.replace("| policy |", "| cell (spacing m/veh, v_b m/s) |"),
+        "|" + "---|" * 8,
+    ]
+    for c in summary["cells"]:
+        name = f"{c['cell']} ({c['spacing']}, {c['v_b']})" if c["v_b"] is not None else "all"
+        lines.append(table_row(name, c))
+    _atomic_write(out / "summary.md", "\n".join(lines) + "\n")
+    _atomic_write(out / "cells.csv", cells_csv(summary))
+
+
+def cells_csv(summary: dict[str, Any], label: str | None = None) -> str:
+    buf = io.StringIO()
+    w = csv.writer(buf, lineterminator="\n")
+    keys = [*SUMMARY_METRICS, "emv_reduction_vs_siren"]
+    head = ["policy", "cell", "n_vehicles", "spacing", "v_b", "n"]
+    for k in keys:
+        head += [f"{k}_mean", f"{k}_ci"]
+    w.writerow(head)
+    lab = label or summary["meta"]["policy"]
+    overall = {"cell": "overall", "n_vehicles": None, "spacing": None, "v_b": None,
+               **summary["overall"]}
+    for c in [*summary["cells"], overall]:
+        rec = [lab, c["cell"], c["n_vehicles"], c["spacing"], c["v_b"], c["n"]]
+        for k in keys:
+            s = c.get(k)
+            rec += [s["mean"], s["ci"]] if s else ["", ""]
+        w.writerow([_format(v) for v in rec])
+    return buf.getvalue()
+

@@ -1,0 +1,251 @@
+"""``planner``: a Monte Carlo model-predictive controller over the known stochastic dynamics.
+
+Each step, for every episode of the batch, the planner builds a few *candidate* instruction sets
+(:data:`CANDIDATES`). When at least two differ it estimates the value of each by ``n_samples``
+rollouts of ``horizon`` steps: the candidate in the first step, then the ``safe_sequential`` rule
+(collision-free by construction) as the base policy. It is a one-step policy-improvement
+(rollout) controller over that base, re-planned every step, and everything runs as one batch of
+the core (``rows x candidates x samples`` replicas step together).
+
+Score of a rollout: the SPEC 5 reward summed over the horizon (``-N_0`` per step, the collision
+reward ``-2000`` where a collision happens; ``collision_cost`` replaces the 2000 if given), plus a
+tie-breaker of ``emv_weight`` per metre of EMV progress at the horizon (default 1e-3: at most
+0.15 on the 150 m road, less than one step of one lane-0 vehicle). Decision rule:
+
+1. Candidates share their random futures (common random numbers: the same fresh keys and
+   resampled reaction times for sample ``m`` of every candidate).
+2. The winner replaces the base rule's action only if its mean score is higher by ``margin``
+   standard errors of the paired per-sample difference (otherwise Monte Carlo noise makes the
+   planner delay instructions at random: candidates one step apart are nearly tied).
+3. A winner that is not provably safe (``next``, ``next_block``, ``siren``) is re-checked
+   against the base with ``verify_samples`` fresh rollouts, its collision probability estimated
+   as ``(k + a) / (M + 2a)`` (``a = risk_prior``): with 8 samples a 5% risk goes unseen two times
+   in three, and the planner, which decides ~100 times per episode, then collides in a quarter
+   of the episodes (measured; see docs/results_eval.md).
+
+Fairness (what a roadside unit can know):
+
+- Rollouts never use the episode's own random streams: each replica gets a fresh key from the
+  planner's own Generator (seeded by ``reset(seed=...)``), so reaction times and braking noise in
+  the rollouts are fresh draws.
+- The remaining reaction steps of vehicles that were instructed but have not started braking are
+  hidden; they are resampled. The geometric reaction time is memoryless: given that a vehicle has
+  not braked after ``m`` steps, its remaining wait is again ``Geometric(p) - 1`` on {0, 1, ...}.
+  "Not started braking" is observed as ``z = 1`` with speed still ``>= v_b``.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from dqjl_marl.core.dynamics import step
+from dqjl_marl.core.params import Params
+from dqjl_marl.core.rng import keys_from_generator
+from dqjl_marl.core.state import FIELDS, State
+from dqjl_marl.policies.rules import Policy, Siren
+from dqjl_marl.policies.safe_sequential import safe_instructions
+
+CANDIDATES = ("none", "safe", "next", "siren", "next_block")  # default: all but siren
+"""Candidate instruction sets per step:
+
+- ``none``: nobody;
+- ``safe``: what ``safe_sequential`` would do now;
+- ``next``: the rearmost lane-0 vehicle that has not been instructed (pipelining pull-overs);
+- ``siren``: the siren rule's instructions;
+- ``next_block``: ``next`` plus every uninstructed lane-1 vehicle not entirely ahead of it.
+"""
+
+
+def _candidate(name: str, state: State, params: Params) -> np.ndarray:
+    B, K = state.x.shape
+    rows = np.arange(B)
+    active = state.real & ~state.departed
+    free = active & ~state.z
+    if name == "none":
+        return np.zeros((B, K), dtype=bool)
+    if name == "safe":
+        return safe_instructions(state, params)
+    if name == "siren":
+        return Siren()(state, params)
+    if name in ("next", "next_block"):
+        cand = free & (state.lane == 0)
+        score = np.where(cand, state.x, np.inf)
+        r = score.argmin(axis=1)
+        has = cand.any(axis=1)
+        out = np.zeros((B, K), dtype=bool)
+        out[rows[has], r[has]] = True
+        if name == "next_block":
+            x_r = np.where(has, state.x[rows, r], -np.inf)[:, None]
+            rear = state.x - state.length
+            out |= free & (state.lane == 1) & (rear < x_r + params.safety_gap) & has[:, None]
+        return out
+    raise ValueError(f"unknown planner candidate {name!r}; valid: {', '.join(CANDIDATES)}")
+
+
+def _repeat(state: State, idx: np.ndarray) -> State:
+    return State(**{f: getattr(state, f)[idx] for f in FIELDS})
+
+
+class Planner(Policy):
+    """Monte Carlo rollout planner (see the module docstring).
+
+    Args:
+        n_samples: rollouts per candidate and decision (``M``).
+        horizon: rollout length in steps (the first one plays the candidate).
+        candidates: names from :data:`CANDIDATES` (``none`` is always included); on the command
+            line ``candidates=none|safe|next``.
+        collision_cost: cost of a collision in the score (default: the reward preset's).
+        emv_weight: tie-breaker weight per metre of EMV progress.
+        risk_prior: pseudo-count ``a`` of the collision-probability estimate of candidates other
+            than ``none`` and ``safe``: ``(k + a) / (M + 2a)`` for ``k`` colliding samples out of
+            ``M`` (0 gives the plain sample mean, i.e. the SPEC expected return).
+        verify_samples: when a candidate that is not provably safe wins the first round, it is
+            re-checked against the best safe one with this many rollouts and ``risk_prior``
+            (0: no second round; then ``risk_prior`` applies to the first round).
+        margin: another candidate replaces the base rule's action only when its mean score is
+            higher by ``margin`` standard errors of the paired per-sample difference.
+        seed: seed of the planner's own Generator (``reset(seed=...)`` overrides it).
+    """
+
+    name = "planner"
+
+    def __init__(
+        self,
+        n_samples: int = 8,
+        horizon: int = 50,
+        candidates: tuple[str, ...] | list[str] | str = ("none", "safe", "next", "next_block"),
+        collision_cost: float | None = None,
+        emv_weight: float = 1e-3,
+        risk_prior: float = 0.5,
+        verify_samples: int = 256,
+        margin: float = 2.0,
+        seed: int | None = 0,
+    ) -> None:
+        if int(n_samples) < 1:
+            raise ValueError(f"planner n_samples = {n_samples!r} is invalid; valid: >= 1")
+        if int(horizon) < 1:
+            raise ValueError(f"planner horizon = {horizon!r} is invalid; valid: >= 1 step")
+        # A command-line string "none|safe|next" is accepted as well.
+        cands = candidates.split("|") if isinstance(candidates, str) else list(candidates)
+        for c in cands:
+            if c not in CANDIDATES:
+                raise ValueError(f"unknown planner candidate {c!r}; valid: {', '.join(CANDIDATES)}")
+        if "none" not in cands:
+            cands.insert(0, "none")
+        self.n_samples = int(n_samples)
+        self.horizon = int(horizon)
+        self.candidates = tuple(dict.fromkeys(cands))
+        self.collision_cost = collision_cost
+        self.emv_weight = float(emv_weight)
+        if not risk_prior >= 0:
+            raise ValueError(f"planner risk_prior = {risk_prior!r} is invalid; valid: >= 0")
+        self.risk_prior = float(risk_prior)
+        self.verify_samples = int(verify_samples)
+        self.margin = float(margin)
+        self.seed = seed
+        self.rng = np.random.default_rng(seed)
+        self.decisions = 0
+        """Decisions made by rollouts (rows x steps; for compute-per-decision reports)."""
+        self.rollout_steps = 0
+
+    def reset(self, state: State, params: Params, seed: int | None = None) -> None:
+        self.rng = np.random.default_rng(self.seed if seed is None else seed)
+
+    # The observable state with fresh randomness --------------------------------------------
+    def _fresh(self, state: State, params: Params, n_cand: int, M: int) -> State:
+        """``state`` (rows ordered (row, candidate, sample)) with fresh keys and resampled hidden
+        reaction times; the draws are shared by the candidates of a row (common random numbers:
+        candidates are compared on the same futures, which removes most of the noise)."""
+        B, K = state.x.shape
+        R = B // (n_cand * M)
+        keys = keys_from_generator(self.rng, R * M).reshape(R, 1, M)
+        keys = np.broadcast_to(keys, (R, n_cand, M)).reshape(B)
+        hidden = state.real & ~state.departed & state.z & (state.v >= state.v_b[:, None] - 1e-9)
+        reaction = np.where(state.z, 0, state.reaction).astype(state.reaction.dtype)
+        if hidden.any():
+            draw = self.rng.geometric(params.reaction_p, size=(R, 1, M, K)) - 1
+            draw = np.broadcast_to(draw, (R, n_cand, M, K)).reshape(B, K)
+            reaction = np.where(hidden, draw, reaction).astype(state.reaction.dtype)
+        return state.replace(key=keys, reaction=reaction)
+
+    def __call__(self, state: State, params: Params) -> np.ndarray:
+        B = state.batch_size
+        cands = np.stack([_candidate(c, state, params) for c in self.candidates])  # (C, B, K)
+        C = cands.shape[0]
+        # Valid = first occurrence of a distinct instruction set in the row.
+        valid = np.ones((C, B), dtype=bool)
+        for c in range(1, C):
+            same = (cands[c][None] == cands[:c]).all(axis=2)  # (c, B)
+            valid[c] = ~same.any(axis=0)
+        live = ~state.done
+        need = live & (valid.sum(axis=0) >= 2)
+        choice = np.zeros(B, dtype=np.int64)
+        # Rows with one distinct candidate: it is "none" (index 0).
+        if need.any():
+            rows = np.nonzero(need)[0]
+            choice[rows] = self._plan(state, params, cands[:, rows], valid[:, rows], rows)
+        return cands[choice, np.arange(B)]
+
+    def _plan(self, state, params, cands, valid, rows) -> np.ndarray:
+        C = cands.shape[0]
+        self.decisions += len(rows)
+        safe_c = np.array([c in ("none", "safe") for c in self.candidates])
+        i_base = self.candidates.index("safe") if "safe" in self.candidates else 0
+        a1 = np.zeros(C) if self.verify_samples > 0 else np.where(safe_c, 0.0, self.risk_prior)
+        # Stage 1: every distinct candidate, n_samples rollouts each.
+        score, samples = self._scores(state, params, cands, rows, self.n_samples, a1)
+        score = np.where(valid.T, score, -np.inf)
+        choice = score.argmax(axis=1)
+        # Keep the base rule's action unless the winner is better by ``margin`` standard errors
+        # of the paired difference: Monte Carlo noise would otherwise make the planner delay
+        # instructions at random (candidates differing by one step are nearly tied).
+        diff = samples[np.arange(len(rows)), choice] - samples[:, i_base]
+        se = diff.std(axis=1, ddof=1) / np.sqrt(diff.shape[1]) if diff.shape[1] > 1 else 0.0
+        sig = diff.mean(axis=1) > self.margin * se + 1e-9
+        choice = np.where(sig, choice, i_base)
+        if self.verify_samples <= 0:
+            return choice
+        # Stage 2: where a candidate that is not provably safe wins, check it against the base
+        # with verify_samples rollouts and the smoothed collision estimate (k + a) / (M + 2a).
+        risky = ~safe_c[choice]
+        if not risky.any():
+            return choice
+        sel = np.nonzero(risky)[0]
+        pair = np.stack([np.full(sel.size, i_base), choice[sel]])  # (2, S)
+        cands2 = cands[pair, sel[None, :]]  # (2, S, K)
+        score2, _ = self._scores(
+            state, params, cands2, rows[sel], self.verify_samples, np.array([0.0, self.risk_prior])
+        )
+        out = choice.copy()
+        out[sel] = np.where(score2[:, 1] > score2[:, 0], choice[sel], i_base)
+        return out
+
+    def _scores(self, state, params, cands, rows, M, prior) -> np.ndarray:
+        """``(R, C)`` mean rollout scores of the candidates ``cands`` ``(C, R, K)``."""
+        C, R, K = cands.shape
+        # Replica order: (row, candidate, sample).
+        rep_rows = np.repeat(rows, C * M)
+        sim = self._fresh(_repeat(state, rep_rows), params, C, M)
+        first = np.repeat(cands.transpose(1, 0, 2), M, axis=1).reshape(R * C * M, K)
+        cost = params.collision_reward if self.collision_cost is None else -self.collision_cost
+        sim, res = step(sim, first, params)
+        hit = res.collision.copy()
+        lane0 = res.components["lane0"].copy()
+        n = 1
+        for _ in range(self.horizon - 1):
+            if sim.done.all():
+                break
+            sim, res = step(sim, safe_instructions(sim, params), params)
+            hit |= res.collision
+            lane0 += res.components["lane0"]
+            n += 1
+        self.rollout_steps += n * R * C * M
+        emv = np.minimum(sim.emv_x, params.road_length)
+        # Lane-0 part of the return (frozen after a collision) + the collision cost at the
+        # estimated collision probability.
+        base = (lane0 + self.emv_weight * emv).reshape(R, C, M).mean(axis=2)
+        k = hit.reshape(R, C, M).sum(axis=2)
+        a = np.asarray(prior, dtype=float)[None, :]
+        score = base + cost * (k + a) / (M + 2 * a)
+        per_sample = (lane0 + self.emv_weight * emv + cost * hit).reshape(R, C, M)
+        return score, per_sample

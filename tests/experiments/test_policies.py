@@ -1,0 +1,129 @@
+"""Defining properties of safe_sequential, the planner and the shield (issue 4)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from dqjl_marl import core
+from dqjl_marl.policies import (
+    Planner,
+    SafeSequential,
+    Shield,
+    make_policy,
+    make_shield,
+    rollout,
+    safe_instructions,
+)
+
+
+def test_safe_sequential_never_collides(paper):
+    # 400 training-distribution scenarios; the rule is collision-free by construction (the
+    # 10,000-scenario check is in docs/results_eval.md).
+    state = core.sample(paper, core.keys_from_seeds(np.arange(400) + 910_000))
+    _, m, _ = rollout(paper, SafeSequential(), state)
+    assert not m["collided"].any()
+    assert np.isfinite(m["emv_passing_time"]).all()
+    assert m["terminated"].mean() > 0.99
+
+
+@pytest.mark.parametrize("preset", ["su2020ev_code", "multi_agent_dqjl_code", "realistic"])
+def test_safe_sequential_never_collides_other_presets(preset):
+    params = core.make_params(preset)
+    state = core.sample(params, core.keys_from_seeds(np.arange(150) + 920_000))
+    _, m, _ = rollout(params, make_policy("safe_sequential"), state)
+    assert not m["collided"].any()
+
+
+def test_safe_sequential_instructs_one_at_a_time_from_the_back(paper):
+    state = core.sample(paper, core.keys_from_seeds(np.arange(50)), n=14, v_b=5.0)
+    pol = SafeSequential()
+    while not state.done.all():
+        instr = pol(state, paper)
+        assert instr.sum(axis=1).max() <= 1
+        rows = np.nonzero(instr.any(axis=1))[0]
+        for b in rows:
+            k = int(np.nonzero(instr[b])[0][0])
+            same = state.active[b] & (state.lane[b] == state.lane[b, k])
+            behind = same & (state.x[b] < state.x[b, k])
+            # Everything behind it in its lane has stopped (lane 1) or left lane 0 (lane 0).
+            assert (state.v[b][behind] == 0).all()
+        state, _ = core.step(state, instr, paper)
+
+
+def test_planner_uses_fresh_keys_and_hides_reactions(paper):
+    state = core.sample(paper, core.keys_from_seeds(np.arange(6) + 5), n=10, v_b=4.0)
+    # Advance a few steps with a rule so some vehicles are reacting (hidden reaction > 0).
+    for _ in range(3):
+        state, _ = core.step(state, make_policy("all_now")(state, paper) & (state.lane == 1),
+                             paper)
+    other = state.replace(
+        key=core.keys_from_seeds(np.arange(6) + 999),
+        reaction=np.where(state.z, 7, state.reaction).astype(state.reaction.dtype),
+    )
+    a = Planner(n_samples=4, horizon=10, verify_samples=8, seed=3)
+    b = Planner(n_samples=4, horizon=10, verify_samples=8, seed=3)
+    a.reset(state, paper)
+    b.reset(other, paper)
+    for _ in range(4):
+        ia, ib = a(state, paper), b(other, paper)
+        np.testing.assert_array_equal(ia, ib)
+        state, _ = core.step(state, ia, paper)
+        other = other.replace(**{f: getattr(state, f) for f in ("x", "v", "lane", "z", "t",
+                                                               "departed", "emv_x", "emv_v")})
+
+
+def test_planner_beats_none_on_return(paper):
+    state = core.sample(paper, core.keys_from_seeds(np.arange(4) + 77), n=8, v_b=5.0)
+    _, m_none, _ = rollout(paper, make_policy("none"), state)
+    _, m_plan, _ = rollout(paper, Planner(n_samples=4, horizon=30, verify_samples=8), state,
+                           seed=1)
+    assert m_plan["return"].mean() > m_none["return"].mean()
+    assert not m_plan["collided"].any()
+
+
+def test_planner_bad_options():
+    with pytest.raises(ValueError, match="n_samples"):
+        Planner(n_samples=0)
+    with pytest.raises(ValueError, match="candidate"):
+        Planner(candidates=("none", "teleport"))
+
+
+@pytest.mark.parametrize("spec", ["rule", "rollout:0.0,n_samples=4,horizon=10"])
+def test_shield_never_lets_a_masked_instruction_through(paper, spec):
+    state = core.sample(paper, core.keys_from_seeds(np.arange(40) + 300), n=12, v_b=5.0)
+    inner = make_policy("all_now")
+    shield = make_shield(inner, spec)
+    shield.reset(state, paper, seed=0)
+    total_masked = 0
+    for _ in range(60):
+        if state.done.all():
+            break
+        proposal = inner(state, paper) & state.active & ~state.z
+        out = shield(state, paper)
+        safe = safe_instructions(state, paper)
+        assert not (out & ~proposal).any()  # never adds anything
+        masked = proposal & ~out
+        total_masked += int(masked.sum())
+        # Rows where something was masked only keep provably safe instructions.
+        rows = masked.any(axis=1)
+        assert not (out[rows] & ~safe[rows]).any()
+        state, _ = core.step(state, out, paper)
+    assert total_masked > 0
+    assert shield.masked == total_masked
+
+
+@pytest.mark.parametrize("inner", ["all_now", "siren", "random"])
+def test_rule_shield_makes_any_policy_collision_free(paper, inner):
+    state = core.sample(paper, core.keys_from_seeds(np.arange(200) + 40_000))
+    _, m_raw, _ = rollout(paper, make_policy(inner), state, seed=0)
+    _, m, _ = rollout(paper, Shield(make_policy(inner), mode="rule"), state, seed=0)
+    assert m_raw["collided"].any()
+    assert not m["collided"].any()
+
+
+def test_shield_bad_spec():
+    with pytest.raises(ValueError, match="shield"):
+        make_shield(make_policy("none"), "magic:0.1")
+    with pytest.raises(ValueError, match="threshold"):
+        make_shield(make_policy("none"), "rollout:lots")
