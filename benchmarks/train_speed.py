@@ -1,0 +1,140 @@
+"""Training speed of the centralized DQN family (issue 3 acceptance; results go to
+docs/benchmarks.md, recorded by the lead on a quiet machine).
+
+Measures, on this machine:
+
+1. wall time of the paper recipe for ``--episodes`` episodes (default 2000) per variant, against
+   the paper's 150 s per 2000 episodes (1.4 GHz 4-core CPU);
+2. wall time for the fast recipe to reach the paper recipe's final evaluation score (mean return
+   of the greedy policy on the first ``--eval-episodes`` held-out scenarios), measured in one
+   run: the fast run is trained in chunks of ``--fast-chunk`` episodes and evaluated after each
+   (evaluation time excluded); the ratio paper wall / fast wall is reported;
+3. decision latency of the trained policy for one state (target < 1 ms);
+4. peak memory (``resource.getrusage``).
+
+Smoke run: ``python benchmarks/train_speed.py --episodes 30 --variants ddqn --fast-chunk 20
+--fast-max-episodes 40 --eval-episodes 20``. Full: ``python benchmarks/train_speed.py``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import resource
+import shutil
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+
+def _train(recipe: str, variant: str, out: Path, overrides: dict) -> dict:
+    from dqjl_marl.train.central_dqn import train
+    from dqjl_marl.train.config import load_config
+
+    cfg = load_config(f"{recipe}_{variant}", {"progress": False, "eval_episodes": 0,
+                                              "out_dir": str(out), **overrides})
+    run = out / f"{recipe}_{variant}"
+    summary = train(cfg, run)["summary"]
+    return {"run": str(run), **summary}
+
+
+def _score(run: str, n: int) -> float:
+    from dqjl_marl.train.evaluate import evaluate_policies
+    from dqjl_marl.train.policy import QPolicy, load_model
+
+    model, _cfg, params = load_model(run, "last")
+    res = evaluate_policies(params, [QPolicy(model, "q")], "heldout", n)
+    return float(res["policies"]["q"]["return"]["mean"])
+
+
+def main(argv: list[str] | None = None) -> dict:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--episodes", type=int, default=2000, help="paper-recipe episodes per run")
+    ap.add_argument("--variants", default="dqn,ddqn,dueling,d3qn")
+    ap.add_argument("--reference", default="ddqn", help="variant of the time-to-score race")
+    ap.add_argument("--fast-chunk", type=int, default=100, help="episodes between evaluations")
+    ap.add_argument("--fast-max-episodes", type=int, default=3000)
+    ap.add_argument("--eval-episodes", type=int, default=200, help="held-out scenarios scored")
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--out", type=Path, default=None, help="write the results as JSON here")
+    ap.add_argument("--keep", action="store_true", help="keep the temporary run folders")
+    args = ap.parse_args(argv)
+
+    from dqjl_marl import core
+    from dqjl_marl.train.central_dqn import resume
+
+    work = Path(tempfile.mkdtemp(prefix="dqjl-train-speed-"))
+    res: dict = {"episodes": args.episodes, "paper_reference_s_per_2000": 150.0, "paper": {}}
+    # 1. paper recipe per variant
+    for v in args.variants.split(","):
+        s = _train("paper", v, work, {"episodes": args.episodes, "seed": args.seed})
+        res["paper"][v] = {
+            "wall_s": s["wall_s"], "env_steps": s["env_steps"], "updates": s["updates"],
+            "wall_s_per_2000_episodes": s["wall_s"] * 2000 / max(s["episodes"], 1),
+            "ms_per_env_step": 1e3 * s["wall_s"] / max(s["env_steps"], 1), "run": s["run"],
+        }
+        print(f"paper {v}: {s['wall_s']:.1f} s for {s['episodes']} episodes "
+              f"({res['paper'][v]['ms_per_env_step']:.2f} ms/step)", flush=True)
+
+    # 2. fast recipe: time to reach the paper recipe's final score
+    ref = args.reference
+    if ref not in res["paper"]:
+        res["paper"][ref] = {"run": _train("paper", ref, work, {"episodes": args.episodes,
+                                                                "seed": args.seed})["run"]}
+    target = _score(res["paper"][ref]["run"], args.eval_episodes)
+    fast_run = _train("fast", ref, work, {"episodes": args.fast_chunk, "seed": args.seed})["run"]
+    reached, score, wall, episodes = False, -np.inf, 0.0, args.fast_chunk
+    while True:
+        score = _score(fast_run, args.eval_episodes)
+        wall = json.loads((Path(fast_run) / "summary.json").read_text())["wall_s"]
+        print(f"fast {ref}: {episodes} episodes, {wall:.1f} s, score {score:.1f} "
+              f"(target {target:.1f})", flush=True)
+        if score >= target:
+            reached = True
+            break
+        if episodes >= args.fast_max_episodes:
+            break
+        episodes += args.fast_chunk
+        resume(Path(fast_run), {"episodes": episodes, "eval_episodes": 0})
+    paper_wall = res["paper"][ref].get("wall_s")
+    res["fast"] = {
+        "variant": ref, "target_score": target, "score": score, "reached": reached,
+        "episodes": episodes, "wall_s": wall,
+        "speedup_vs_paper": (paper_wall / wall) if (reached and paper_wall) else None,
+    }
+
+    # 3. decision latency for one state
+    from dqjl_marl.train.policy import load_policy
+
+    pol = load_policy(res["paper"][ref]["run"], "last")
+    params = core.make_params("paper")
+    state = core.sample(params, core.keys_from_seeds([0]), n=12, v_b=5.0)
+    for _ in range(50):
+        pol(state, params)
+    lat = []
+    for _ in range(1000):
+        t = time.perf_counter()
+        pol(state, params)
+        lat.append(time.perf_counter() - t)
+    lat_ms = np.asarray(lat) * 1e3
+    res["decision_latency_ms"] = {"median": float(np.median(lat_ms)),
+                                  "p99": float(np.percentile(lat_ms, 99)), "target": 1.0}
+
+    # 4. peak memory
+    self_kb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+    res["peak_rss_mib"] = self_kb / 1024
+    if args.keep:
+        res["work_dir"] = str(work)
+    else:
+        shutil.rmtree(work, ignore_errors=True)
+    print(json.dumps(res, indent=2))
+    if args.out is not None:
+        args.out.write_text(json.dumps(res, indent=2))
+    return res
+
+
+if __name__ == "__main__":
+    main(sys.argv[1:])

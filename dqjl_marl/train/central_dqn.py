@@ -1,0 +1,479 @@
+"""The centralized DQN-family trainer (SPEC 10): reads top to bottom.
+
+env -> model -> loss -> buffer -> collector -> logger -> loop. The env is the vectorised numpy
+core itself (one :class:`~dqjl_marl.core.State` of ``num_envs`` rows, finished rows replaced by
+fresh episodes), the same transition :class:`dqjl_marl.envs.torchrl_env.DQJLTorchEnv` wraps for
+TorchRL; stepping it directly skips the tensordict overhead (~0.1 ms per step) that would
+otherwise cost as much as the simulator. Exploration is epsilon-greedy over *valid* actions only,
+and the greedy action is the masked argmax, as TorchRL's ``QValueModule``/``EGreedyModule`` with
+``action_mask_key`` do (``tests/train`` checks both).
+
+Run folder (``runs/<scenario>__<variant>__s<seed>__<utc>/``):
+
+- ``config.yaml``: the resolved recipe.
+- ``metrics.csv``: one file with a ``kind`` column. ``kind=episode`` rows (one per finished
+  episode): ``episode, env_step, update, return, length [steps], clear_time [s], collided,
+  epsilon``; ``kind=update`` rows (every ``loss_log_every`` gradient steps): ``episode, env_step,
+  update, epsilon, loss`` (mean loss over those steps).
+- ``checkpoints/last.pt`` and ``checkpoints/best.pt`` (atomic; everything needed to resume).
+- ``learning_curve.png``, ``eval.json`` (final held-out evaluation), ``summary.json`` (wall
+  time, counters; ``complete: true`` once finished), ``tb/`` with ``logger=tensorboard``.
+"""
+
+from __future__ import annotations
+
+import collections
+import csv
+import datetime as _dt
+import json
+import math
+import os
+import signal
+import threading
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+import yaml
+
+from dqjl_marl import core
+from dqjl_marl.config import ConfigError, from_mapping, override, read_yaml, to_dict
+from dqjl_marl.core.params import Params, load_preset
+from dqjl_marl.core.state import FIELDS, State
+from dqjl_marl.train import checkpoint as ckpt
+from dqjl_marl.train.buffer import ReplayBuffer
+from dqjl_marl.train.config import TrainConfig
+from dqjl_marl.train.updaters import make_updater, masked_values
+from dqjl_marl.train.variants import get_variant
+
+METRIC_COLUMNS = (
+    "kind", "episode", "env_step", "update", "return", "length", "clear_time", "collided",
+    "epsilon", "loss",
+)
+RESUME_OVERRIDABLE = ("episodes", "progress", "eval_episodes", "logger", "threads")
+"""Config keys a resumed run may change (``dqjl train --resume RUN episodes=4000``)."""
+
+
+class TrainingInterrupted(KeyboardInterrupt):
+    """Ctrl-C during training; the ``last`` checkpoint was written first."""
+
+    def __init__(self, run_dir: Path) -> None:
+        super().__init__(f"interrupted; checkpoint saved in {run_dir}")
+        self.run_dir = run_dir
+
+
+# Factories ------------------------------------------------------------------------------------
+def scenario_params(scenario: str) -> Params:
+    """A preset name or a scenario YAML path -> Params."""
+    return load_preset(scenario)
+
+
+def epsilon_at(cfg: TrainConfig, env_steps: int) -> float:
+    """Linear decay from eps_start to eps_end over eps_steps env transitions, then flat."""
+    frac = min(1.0, env_steps / cfg.eps_steps)
+    return cfg.eps_start + (cfg.eps_end - cfg.eps_start) * frac
+
+
+def greedy_actions(model: torch.nn.Module, obs: np.ndarray, mask: np.ndarray) -> np.ndarray:
+    """Masked argmax of the action values, ``(B,)`` int64."""
+    with torch.no_grad():
+        q = model(torch.from_numpy(obs))
+        return masked_values(q, torch.from_numpy(mask)).argmax(-1).numpy()
+
+
+def random_valid_actions(rng: np.random.Generator, mask: np.ndarray) -> np.ndarray:
+    """One uniformly random valid action per row of ``mask`` ``(B, A)``."""
+    n_valid = mask.sum(axis=1)
+    pick = np.minimum((rng.random(len(mask)) * n_valid).astype(np.int64), n_valid - 1)
+    csum = np.cumsum(mask, axis=1)
+    return (csum <= pick[:, None]).sum(axis=1)
+
+
+def explore(
+    model: torch.nn.Module, obs: np.ndarray, mask: np.ndarray, eps: float,
+    rng: np.random.Generator,
+) -> np.ndarray:
+    """Epsilon-greedy over valid actions (masked actions are never chosen)."""
+    greedy = greedy_actions(model, obs, mask)
+    u = rng.random(len(mask))
+    rand = random_valid_actions(rng, mask)
+    return np.where(u < eps, rand, greedy)
+
+
+def default_run_dir(cfg: TrainConfig, params: Params) -> Path:
+    """``<out_dir>/<scenario>__<variant>__s<seed>__<utc>`` (a suffix if it exists)."""
+    stamp = _dt.datetime.now(_dt.UTC).strftime("%Y%m%dT%H%M%SZ")
+    base = Path(cfg.out_dir) / f"{params.name}__{cfg.variant}__s{cfg.seed}__{stamp}"
+    path, i = base, 1
+    while path.exists():
+        path, i = Path(f"{base}-{i}"), i + 1
+    return path
+
+
+def write_text_atomic(path: Path, text: str) -> None:
+    tmp = path.with_name(f".{path.name}.tmp")
+    tmp.write_text(text)
+    os.replace(tmp, path)
+
+
+def _fmt(v: Any) -> str:
+    if isinstance(v, float):
+        return "" if math.isnan(v) else repr(v)
+    return str(v)
+
+
+def state_to_dict(state: State) -> dict[str, np.ndarray]:
+    return {f: getattr(state, f).copy() for f in FIELDS}
+
+
+class MetricsLog:
+    """``metrics.csv`` (and TensorBoard events with ``logger=tensorboard``)."""
+
+    def __init__(self, run_dir: Path, tensorboard: bool, truncate_at: int | None) -> None:
+        self.path = run_dir / "metrics.csv"
+        if truncate_at is None:
+            self.file = self.path.open("w", newline="")
+            self.file.write(",".join(METRIC_COLUMNS) + "\n")
+        else:
+            # Resume: drop rows written after the checkpoint, so a resumed run's file is the
+            # same as an uninterrupted one's.
+            self.file = self.path.open("r+", newline="")
+            self.file.truncate(truncate_at)
+            self.file.seek(truncate_at)
+        self.writer = csv.writer(self.file, lineterminator="\n")
+        self.tb = None
+        if tensorboard:
+            try:
+                from torch.utils.tensorboard import SummaryWriter
+            except ImportError as exc:  # pragma: no cover - optional dependency
+                raise ConfigError(
+                    "logger=tensorboard needs the tensorboard package "
+                    "(pip install dqjl_marl[tensorboard]); use logger=csv"
+                ) from exc
+            self.tb = SummaryWriter(str(run_dir / "tb"))
+
+    def episode(self, ep: int, env_step: int, upd: int, m: dict[str, Any], eps: float) -> None:
+        self.writer.writerow([_fmt(v) for v in (
+            "episode", ep, env_step, upd, m["return"], m["length"], m["clear_time"],
+            int(m["collided"]), eps, float("nan"))])
+        if self.tb is not None:
+            self.tb.add_scalar("episode/return", m["return"], ep)
+            self.tb.add_scalar("episode/length", m["length"], ep)
+            self.tb.add_scalar("episode/collided", float(m["collided"]), ep)
+            if not math.isnan(m["clear_time"]):
+                self.tb.add_scalar("episode/clear_time", m["clear_time"], ep)
+            self.tb.add_scalar("train/epsilon", eps, ep)
+
+    def loss(self, ep: int, env_step: int, upd: int, eps: float, loss: float) -> None:
+        nan = float("nan")
+        self.writer.writerow([_fmt(v) for v in (
+            "update", ep, env_step, upd, nan, nan, nan, "", eps, loss)])
+        if self.tb is not None:
+            self.tb.add_scalar("train/loss", loss, upd)
+
+    def flush(self) -> int:
+        self.file.flush()
+        if self.tb is not None:
+            self.tb.flush()
+        return self.file.tell()
+
+    def close(self) -> None:
+        self.file.close()
+        if self.tb is not None:
+            self.tb.close()
+
+
+# The trainer ----------------------------------------------------------------------------------
+class CentralDQNTrainer:
+    """Train one variant of the centralized DQN family on one recipe.
+
+    Args:
+        cfg: the recipe.
+        run_dir: the run folder (created); ``None`` picks :func:`default_run_dir`.
+        resume: continue from ``run_dir/checkpoints/last.pt``.
+    """
+
+    def __init__(self, cfg: TrainConfig, run_dir: Path | None = None, resume: bool = False):
+        self.cfg = cfg
+        torch.set_num_threads(cfg.threads)
+        torch.manual_seed(cfg.seed)
+        variant = get_variant(cfg.variant)
+
+        # env: the batched core, episode keys from a seeded Generator --------------------------
+        self.params = scenario_params(cfg.scenario)
+        self.reset_rng = np.random.default_rng([cfg.seed, 0])
+        self.state = self._fresh_states()
+
+        # model ---------------------------------------------------------------------------------
+        self.model = variant.network(self.params, cfg.hidden)
+
+        # loss (+ target network, optimizer) -------------------------------------------------
+        self.updater = make_updater(self.model, cfg)
+
+        # buffer --------------------------------------------------------------------------------
+        self.buffer = ReplayBuffer(
+            cfg.buffer_size, (self.params.K, core.observation.CENTRAL_DIM),
+            self.params.n_actions, seed=cfg.seed,
+        )
+
+        # collector: epsilon-greedy over valid actions ----------------------------------------
+        self.explore_rng = np.random.default_rng([cfg.seed, 1])
+
+        # counters ------------------------------------------------------------------------------
+        self.env_steps = 0
+        self.episodes_done = 0
+        self.loss_sum, self.loss_n = 0.0, 0
+        self.recent: collections.deque[float] = collections.deque(maxlen=cfg.best_window)
+        self.best_score = -math.inf
+        self.wall_s = 0.0
+        self._stop = False
+
+        # run folder and logger --------------------------------------------------------------
+        self.run_dir = Path(run_dir) if run_dir is not None else default_run_dir(cfg, self.params)
+        self.ckpt_dir = self.run_dir / "checkpoints"
+        truncate_at = None
+        if resume:
+            truncate_at = self._restore(ckpt.load(self.ckpt_dir / "last.pt"))
+        else:
+            if (self.run_dir / "metrics.csv").exists():
+                raise ValueError(f"run folder {self.run_dir} already holds a run; use --resume")
+            self.run_dir.mkdir(parents=True, exist_ok=True)
+        write_text_atomic(
+            self.run_dir / "config.yaml", yaml.safe_dump(to_dict(cfg), sort_keys=False)
+        )
+        self.log = MetricsLog(self.run_dir, cfg.logger == "tensorboard", truncate_at)
+
+    # --- env helpers ----------------------------------------------------------------------------
+    def _fresh_states(self) -> State:
+        keys = core.keys_from_generator(self.reset_rng, self.cfg.num_envs)
+        return core.sample(self.params, keys)
+
+    # --- loop -----------------------------------------------------------------------------------
+    def run(self) -> dict[str, Any]:
+        """Train until ``cfg.episodes`` episodes have finished; then evaluate and plot."""
+        cfg = self.cfg
+        bar = None
+        if cfg.progress:
+            from tqdm import tqdm
+
+            bar = tqdm(total=cfg.episodes, initial=min(self.episodes_done, cfg.episodes),
+                       desc=f"{cfg.recipe}_{cfg.variant} s{cfg.seed}", unit="ep",
+                       mininterval=1.0)
+        old_handler = self._install_sigint()
+        t0 = time.perf_counter()
+        next_ckpt = (self.episodes_done // cfg.checkpoint_every + 1) * cfg.checkpoint_every
+        try:
+            while self.episodes_done < cfg.episodes:
+                n_before = self.episodes_done
+                self._collect_and_update()
+                if bar is not None and self.episodes_done != n_before:
+                    bar.set_postfix(ret100=f"{np.mean(self.recent):.0f}",
+                                    eps=f"{epsilon_at(cfg, self.env_steps):.3f}", refresh=False)
+                    bar.update(min(self.episodes_done, cfg.episodes) - min(n_before, cfg.episodes))
+                if self.episodes_done >= next_ckpt and self.episodes_done < cfg.episodes:
+                    self.wall_s += time.perf_counter() - t0
+                    t0 = time.perf_counter()
+                    self.save_checkpoint()
+                    next_ckpt = (self.episodes_done // cfg.checkpoint_every + 1) * \
+                        cfg.checkpoint_every
+                if self._stop:
+                    self.wall_s += time.perf_counter() - t0
+                    self.save_checkpoint()
+                    raise TrainingInterrupted(self.run_dir)
+            self.wall_s += time.perf_counter() - t0
+            self.save_checkpoint()
+        finally:
+            if bar is not None:
+                bar.close()
+            self._restore_sigint(old_handler)
+            self.log.flush()
+        return self.finish()
+
+    def _collect_and_update(self) -> None:
+        """One batched env step (epsilon-greedy), store it, reset finished rows, then update."""
+        cfg, p = self.cfg, self.params
+        s = self.state
+        obs, mask = core.observation.central(s), core.observation.action_mask(s)
+        eps = epsilon_at(cfg, self.env_steps)
+        actions = explore(self.model, obs, mask, eps, self.explore_rng)
+        s2, res = core.step(s, core.central_instructions(s, actions), p)
+        self.buffer.add(obs, actions, res.reward, core.observation.central(s2),
+                        core.observation.action_mask(s2), res.terminated)
+        self.env_steps += cfg.num_envs
+        done = s2.done
+        if done.any():
+            for i in np.flatnonzero(done):
+                m = {"return": float(s2.ep_return[i]), "length": int(s2.t[i]),
+                     "clear_time": float(s2.clear_time[i]), "collided": bool(s2.collided[i])}
+                self.episodes_done += 1
+                self.recent.append(m["return"])
+                self.log.episode(self.episodes_done, self.env_steps, self.updater.n_updates,
+                                 m, eps)
+            s2 = core.where(done, self._fresh_states(), s2)
+        self.state = s2
+        if self.env_steps >= cfg.learning_starts:
+            for _ in range(cfg.updates_per_step):
+                self.loss_sum += self.updater.update(self.buffer.sample(cfg.batch_size))
+                self.loss_n += 1
+                if self.updater.n_updates % cfg.loss_log_every == 0:
+                    self.log.loss(self.episodes_done, self.env_steps, self.updater.n_updates,
+                                  eps, self.loss_sum / self.loss_n)
+                    self.loss_sum, self.loss_n = 0.0, 0
+
+    # --- Ctrl-C -------------------------------------------------------------------------------
+    def request_stop(self) -> None:
+        """Ask the loop to checkpoint and stop at the end of the current step."""
+        self._stop = True
+
+    def _install_sigint(self):
+        if threading.current_thread() is not threading.main_thread():
+            return None
+
+        def handler(signum, frame):
+            self.request_stop()
+
+        return signal.signal(signal.SIGINT, handler)
+
+    @staticmethod
+    def _restore_sigint(old) -> None:
+        if old is not None:
+            signal.signal(signal.SIGINT, old)
+
+    # --- checkpoints --------------------------------------------------------------------------
+    def _payload(self, metrics_offset: int) -> dict[str, Any]:
+        return {
+            "config": to_dict(self.cfg),
+            "model": self.model.state_dict(),
+            "updater": self.updater.state_dict(),
+            "buffer": self.buffer.state_dict(),
+            "env_state": state_to_dict(self.state),
+            "rng": {
+                "reset": self.reset_rng.bit_generator.state,
+                "explore": self.explore_rng.bit_generator.state,
+                "torch": torch.get_rng_state(),
+            },
+            "counters": {
+                "env_steps": self.env_steps, "episodes_done": self.episodes_done,
+                "loss_sum": self.loss_sum, "loss_n": self.loss_n,
+                "recent": list(self.recent), "best_score": self.best_score,
+                "wall_s": self.wall_s,
+            },
+            "metrics_offset": metrics_offset,
+        }
+
+    def save_checkpoint(self) -> None:
+        """Write ``last`` (and ``best`` when the recent training score improved)."""
+        offset = self.log.flush()
+        last = self.ckpt_dir / "last.pt"
+        score = float(np.mean(self.recent)) if self.recent else -math.inf
+        improved = score > self.best_score
+        if improved:
+            self.best_score = score
+        ckpt.save(last, self._payload(offset))
+        if improved or not (self.ckpt_dir / "best.pt").exists():
+            ckpt.copy(last, self.ckpt_dir / "best.pt")
+
+    def _restore(self, data: dict[str, Any]) -> int:
+        try:
+            self.model.load_state_dict(data["model"])
+            self.updater.load_state_dict(data["updater"])
+            self.buffer.load_state_dict(data["buffer"])
+            self.state = State(**data["env_state"])
+            self.reset_rng.bit_generator.state = data["rng"]["reset"]
+            self.explore_rng.bit_generator.state = data["rng"]["explore"]
+            torch.set_rng_state(data["rng"]["torch"])
+            c = data["counters"]
+            self.env_steps, self.episodes_done = int(c["env_steps"]), int(c["episodes_done"])
+            self.loss_sum, self.loss_n = float(c["loss_sum"]), int(c["loss_n"])
+            self.recent.extend(c["recent"])
+            self.best_score, self.wall_s = float(c["best_score"]), float(c["wall_s"])
+            offset = int(data["metrics_offset"])
+        except (KeyError, RuntimeError, TypeError, ValueError) as exc:
+            raise ckpt.CheckpointError(
+                f"checkpoint in {self.ckpt_dir} does not match this run's config or is "
+                f"incomplete ({type(exc).__name__}: {exc})"
+            ) from None
+        metrics = self.run_dir / "metrics.csv"
+        if not metrics.is_file() or metrics.stat().st_size < offset:
+            raise ckpt.CheckpointError(
+                f"{metrics} is missing or shorter than the checkpoint expects ({offset} bytes)"
+            )
+        return offset
+
+    # --- the end ----------------------------------------------------------------------------
+    def finish(self) -> dict[str, Any]:
+        """Learning curve, final evaluation (``eval.json``) and ``summary.json``."""
+        from dqjl_marl.train.evaluate import evaluate_model, format_table
+        from dqjl_marl.train.plots import learning_curve
+
+        self.log.close()
+        label = f"{self.cfg.recipe}_{self.cfg.variant} ({self.params.name}, seed {self.cfg.seed})"
+        learning_curve(self.run_dir / "metrics.csv", self.run_dir / "learning_curve.png", label)
+        result = None
+        if self.cfg.eval_episodes > 0:
+            self.model.eval()
+            result = evaluate_model(
+                self.model, self.params, self.cfg.eval_suite, self.cfg.eval_episodes,
+                name=f"{self.cfg.variant}@{self.run_dir.name}",
+            )
+            write_text_atomic(self.run_dir / "eval.json", json.dumps(result, indent=2))
+            result["table"] = format_table(result)
+        summary = {
+            "complete": True,
+            "run_dir": str(self.run_dir),
+            "recipe": self.cfg.recipe,
+            "variant": self.cfg.variant,
+            "scenario": self.params.name,
+            "seed": self.cfg.seed,
+            "episodes": self.episodes_done,
+            "env_steps": self.env_steps,
+            "updates": self.updater.n_updates,
+            "wall_s": self.wall_s,
+            "train_score_last100": float(np.mean(list(self.recent)[-100:]))
+            if self.recent else None,
+        }
+        write_text_atomic(self.run_dir / "summary.json", json.dumps(summary, indent=2))
+        return {"summary": summary, "eval": result}
+
+
+# Entry points ---------------------------------------------------------------------------------
+def load_run_config(run_dir: Path) -> TrainConfig:
+    """The resolved config of a run folder (strict)."""
+    path = Path(run_dir) / "config.yaml"
+    if not path.is_file():
+        raise ValueError(f"{run_dir} is not a training run folder (no config.yaml)")
+    return from_mapping(TrainConfig, read_yaml(path), source=str(path))
+
+
+def is_complete(run_dir: Path) -> bool:
+    path = Path(run_dir) / "summary.json"
+    if not path.is_file():
+        return False
+    try:
+        return bool(json.loads(path.read_text()).get("complete"))
+    except json.JSONDecodeError:
+        return False
+
+
+def train(cfg: TrainConfig, run_dir: Path | None = None) -> dict[str, Any]:
+    """Train from scratch; returns ``{"summary", "eval"}``."""
+    return CentralDQNTrainer(cfg, run_dir).run()
+
+
+def resume(run_dir: Path, overrides: dict[str, Any] | None = None) -> dict[str, Any]:
+    """Continue ``run_dir`` from its last checkpoint (optionally with a larger budget)."""
+    run_dir = Path(run_dir)
+    cfg = load_run_config(run_dir)
+    if overrides:
+        bad = sorted(set(overrides) - set(RESUME_OVERRIDABLE))
+        if bad:
+            raise ConfigError(
+                f"config key(s) {', '.join(bad)} cannot change on resume; "
+                f"allowed: {', '.join(RESUME_OVERRIDABLE)}"
+            )
+        cfg = override(cfg, overrides, source="resume overrides")
+    trainer = CentralDQNTrainer(cfg, run_dir, resume=True)
+    return trainer.run()
+

@@ -1,0 +1,202 @@
+"""Variant comparison: train the four DQN variants over several seeds, plot and tabulate.
+
+Layout of ``--out`` (e.g. ``runs/variants-paper``): one run folder per job,
+``<scenario>__<variant>__s<seed>/`` (a normal ``dqjl train`` run folder), then
+``comparison.png`` (running-mean learning curves, mean over seeds with a min-max band),
+``table.md`` / ``table.csv`` and ``summary.json``. Completed runs are skipped and interrupted
+ones resumed, so re-running the command finishes the job.
+"""
+
+from __future__ import annotations
+
+import concurrent.futures as cf
+import datetime as _dt
+import json
+import math
+import multiprocessing as mp
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from dqjl_marl import core
+from dqjl_marl.train.variants import VARIANTS
+
+
+def job_config(recipe: str, variant: str, seed: int, episodes: int | None,
+               extra: dict[str, Any]):
+    from dqjl_marl.train.config import load_config
+
+    ov = {"seed": seed, "progress": False, **extra}
+    if episodes is not None:
+        ov["episodes"] = episodes
+    return load_config(f"{recipe}_{variant}", ov)
+
+
+def run_job(recipe: str, variant: str, seed: int, episodes: int | None, out: str,
+            extra: dict[str, Any]) -> dict[str, Any]:
+    """Train (or resume, or skip) one run; returns its summary. Runs in a worker process."""
+    from dqjl_marl.train.central_dqn import (
+        CentralDQNTrainer,
+        is_complete,
+        resume,
+        scenario_params,
+    )
+
+    cfg = job_config(recipe, variant, seed, episodes, extra)
+    params = scenario_params(cfg.scenario)
+    run_dir = Path(out) / f"{params.name}__{variant}__s{seed}"
+    if is_complete(run_dir):
+        summary = json.loads((run_dir / "summary.json").read_text())
+        if summary.get("episodes", 0) >= cfg.episodes:
+            return {**summary, "skipped": True}
+    if (run_dir / "checkpoints" / "last.pt").is_file():
+        out_ = resume(run_dir, {"episodes": cfg.episodes, "progress": False})
+        return out_["summary"]
+    if run_dir.exists():  # started but never checkpointed: keep it aside, start afresh
+        stamp = _dt.datetime.now(_dt.UTC).strftime("%Y%m%dT%H%M%SZ")
+        run_dir.rename(run_dir.with_name(f"{run_dir.name}.partial-{stamp}"))
+    return CentralDQNTrainer(cfg, run_dir).run()["summary"]
+
+
+def run_comparison(
+    recipe: str, seeds: list[int], out: Path, episodes: int | None = None, workers: int = 1,
+    variants: list[str] | None = None, extra: dict[str, Any] | None = None,
+) -> dict[str, Any]:
+    """Train every (variant, seed), then write the figure and tables; returns the table rows."""
+    from tqdm import tqdm
+
+    variants = variants or list(VARIANTS)
+    for v in variants:
+        if v not in VARIANTS:
+            raise ValueError(f"unknown variant {v!r}; valid: {', '.join(VARIANTS)}")
+    extra = dict(extra or {})
+    out.mkdir(parents=True, exist_ok=True)
+    for v in variants:  # fail early on a bad recipe / override
+        job_config(recipe, v, seeds[0], episodes, extra)
+    jobs = [(recipe, v, s, episodes, str(out), extra) for s in seeds for v in variants]
+    bar = tqdm(total=len(jobs), desc=f"variants ({recipe})", unit="run")
+    if workers <= 1:
+        for j in jobs:
+            run_job(*j)
+            bar.update()
+    else:
+        ctx = mp.get_context("spawn")
+        with cf.ProcessPoolExecutor(max_workers=workers, mp_context=ctx) as pool:
+            futs = [pool.submit(run_job, *j) for j in jobs]
+            for f in cf.as_completed(futs):
+                f.result()
+                bar.update()
+    bar.close()
+    return summarize_comparison(out, recipe, variants, seeds)
+
+
+def _ci(values: list[float]) -> tuple[float, float]:
+    m, ci, _ = core.mean_ci(np.asarray(values, dtype=float))
+    return m, ci
+
+
+def _fmt(m: float, ci: float, d: int = 1) -> str:
+    if m is None or math.isnan(m):
+        return "n/a"
+    return f"{m:.{d}f}" + ("" if ci is None or math.isnan(ci) else f" ± {ci:.{d}f}")
+
+
+def summarize_comparison(out: Path, recipe: str, variants: list[str], seeds: list[int],
+                         window: int = 100) -> dict[str, Any]:
+    """Figure, Markdown/CSV table and summary.json from the finished run folders in ``out``."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from dqjl_marl.train.plots import read_episodes, running_mean
+
+    variants = [v for v in VARIANTS if v in variants]  # figure/table order
+    rows: list[dict[str, Any]] = []
+    baselines: dict[str, dict[str, Any]] = {}
+    fig, ax = plt.subplots(figsize=(7, 4), dpi=100)
+    for k, v in enumerate(variants):
+        runs = sorted(out.glob(f"*__{v}__s*"))
+        runs = [r for r in runs if r.is_dir() and ".partial-" not in r.name
+                and int(r.name.rsplit("__s", 1)[1]) in seeds and (r / "summary.json").is_file()]
+        if not runs:
+            continue
+        curves, evals, train_scores, walls = [], [], [], []
+        for r in runs:
+            ep = read_episodes(r / "metrics.csv")
+            curves.append(running_mean(ep["return"], window))
+            train_scores.append(float(np.mean(ep["return"][-100:])))
+            s = json.loads((r / "summary.json").read_text())
+            walls.append(s["wall_s"])
+            if (r / "eval.json").is_file():
+                e = json.loads((r / "eval.json").read_text())
+                evals.append(e["policies"][e["model"]])
+                for name, stats in e["policies"].items():
+                    if name != e["model"]:
+                        baselines.setdefault(name, stats)
+        n = min(len(c) for c in curves)
+        c = np.stack([c[:n] for c in curves])
+        x = np.arange(1, n + 1)
+        seeds_txt = f"{len(runs)} seed" + ("s" if len(runs) > 1 else "")
+        ax.plot(x, c.mean(0), color=f"C{k}", label=f"{VARIANTS[v].label} ({seeds_txt})")
+        ax.fill_between(x, c.min(0), c.max(0), color=f"C{k}", alpha=0.2, lw=0)
+        row: dict[str, Any] = {"variant": v, "label": VARIANTS[v].label, "seeds": len(runs),
+                               "wall_s_mean": float(np.mean(walls))}
+        row["train_last100"] = _ci(train_scores)
+        for key in ("return", "clear_time", "emv_passing_time", "collided"):
+            vals = [e[key]["mean"] for e in evals]
+            if len(vals) == 1:  # one seed: the CI over the held-out scenarios
+                row[f"eval_{key}"] = (evals[0][key]["mean"], evals[0][key]["ci95"])
+            else:
+                row[f"eval_{key}"] = _ci(vals) if vals else (math.nan, math.nan)
+        rows.append(row)
+    ax.set_xlabel("episode")
+    ax.set_ylabel(f"return (running mean of {window})")
+    ax.set_title(f"{recipe} recipe: mean over seeds, band = min..max", fontsize=9)
+    ax.axhline(-250, color="0.5", ls=":", lw=1, label="paper: DDQN/Dueling ≈ -250")
+    if "none" in baselines:
+        ax.axhline(baselines["none"]["return"]["mean"], color="k", ls="--", lw=1,
+                   label="never instruct (none), held-out mean")
+    ax.legend(fontsize=8, loc="lower right")
+    ax.grid(alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(out / "comparison.png")
+    plt.close(fig)
+
+    head = ("| variant | seeds | final eval return | clear time [s] | EMV passing time [s] | "
+            "collision rate | last-100 training score | wall [s] |")
+    lines = [head, "|---|---|---|---|---|---|---|---|"]
+    for r in rows:
+        lines.append(
+            f"| {r['label']} | {r['seeds']} | {_fmt(*r['eval_return'])} | "
+            f"{_fmt(*r['eval_clear_time'], 2)} | {_fmt(*r['eval_emv_passing_time'], 2)} | "
+            f"{_fmt(*r['eval_collided'], 3)} | {_fmt(*r['train_last100'])} | "
+            f"{r['wall_s_mean']:.0f} |"
+        )
+    for name, st in baselines.items():
+        lines.append(
+            f"| {name} (rule) | - | {_fmt(st['return']['mean'], st['return']['ci95'])} | "
+            f"{_fmt(st['clear_time']['mean'], st['clear_time']['ci95'], 2)} | "
+            f"{_fmt(st['emv_passing_time']['mean'], st['emv_passing_time']['ci95'], 2)} | "
+            f"{_fmt(st['collided']['mean'], st['collided']['ci95'], 3)} | - | - |"
+        )
+    note = ("Learned rows: mean over seeds ± 95% CI across seeds of each seed's mean on the "
+            "held-out suite (with one seed: ± 95% CI over the scenarios); rule rows: mean ± 95% "
+            "CI over scenarios. Training score: mean return of the last 100 training episodes.")
+    table = "\n".join([*lines, "", note])
+    (out / "table.md").write_text(table + "\n")
+    with (out / "table.csv").open("w") as f:
+        keys = ["variant", "seeds", "eval_return", "eval_clear_time", "eval_emv_passing_time",
+                "eval_collided", "train_last100", "wall_s_mean"]
+        f.write(",".join(keys) + "\n")
+        for r in rows:
+            vals = []
+            for k in keys:
+                val = r[k]
+                vals.append(f"{val[0]}" if isinstance(val, tuple) else str(val))
+            f.write(",".join(vals) + "\n")
+    summary = {"recipe": recipe, "seeds": seeds, "rows": rows, "baselines": baselines,
+               "table": table}
+    (out / "summary.json").write_text(json.dumps(summary, indent=2, default=float))
+    return summary

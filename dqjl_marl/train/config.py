@@ -1,0 +1,126 @@
+"""The training recipe schema: one frozen dataclass, loaded strictly from ``configs/train/*.yaml``.
+
+Every key is required in a recipe file (unknown or missing keys are errors naming the key and the
+file); ``key=value`` overrides on the command line are validated the same way.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Literal
+
+from dqjl_marl.config import ConfigError, config_dir, from_mapping, override, read_yaml
+
+LoggerName = Literal["csv", "tensorboard"]
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    """A centralized DQN-family training recipe (see ``configs/train/paper_ddqn.yaml``)."""
+
+    recipe: str
+    """Recipe name (``paper``, ``fast``, ...): shown in tables and figures."""
+    variant: Literal["dqn", "ddqn", "dueling", "d3qn"]
+    scenario: str
+    """Scenario preset name (``paper``, ``realistic``, ...) or a preset YAML path."""
+    seed: int
+    """Seeds the env episode keys, the exploration and torch (network init, replay sampling)."""
+    episodes: int
+    """Training budget: stop once this many episodes have finished."""
+    num_envs: int
+    """Batched environments stepped together (the paper: 1)."""
+    updates_per_step: int
+    """Gradient steps after each batched env step (the paper: 1 with one env)."""
+    buffer_size: int
+    """Replay capacity [transitions]."""
+    batch_size: int
+    learning_starts: int
+    """Env transitions collected before the first gradient step (at least ``batch_size``)."""
+    gamma: float
+    lr: float
+    """Adam learning rate."""
+    eps_start: float
+    eps_end: float
+    eps_steps: int
+    """Env transitions over which epsilon falls linearly from eps_start to eps_end."""
+    target_update: int
+    """Hard target-network update every this many gradient steps."""
+    hidden: tuple[int, ...]
+    """Hidden layer sizes of the MLP (the paper: [128, 256])."""
+    loss: Literal["l2", "smooth_l1"]
+    """TD loss (TorchRL ``DQNLoss`` loss_function)."""
+    grad_clip: float | None
+    """Max gradient norm, or null for none."""
+    update_impl: Literal["fast", "torchrl"]
+    """``fast``: the hand-written update (same numbers as TorchRL's DQNLoss, ~2x less overhead);
+    ``torchrl``: DQNLoss + HardUpdate + tensordict batches."""
+    eval_suite: str
+    """Suite of the final evaluation (``heldout``: 500 fixed scenarios) or a suite YAML path."""
+    eval_episodes: int
+    """Scenarios of the suite used by the final evaluation (first ones); 0 skips it."""
+    checkpoint_every: int
+    """Write the ``last`` checkpoint (and maybe ``best``) every this many episodes."""
+    best_window: int
+    """``best`` = highest mean training return over the last this many episodes."""
+    loss_log_every: int
+    """Write the mean loss of every this many gradient steps to metrics.csv."""
+    threads: int
+    """torch.set_num_threads."""
+    logger: LoggerName
+    """``csv`` (metrics.csv only) or ``tensorboard`` (metrics.csv plus TensorBoard events)."""
+    out_dir: str
+    """Parent folder of run folders."""
+    progress: bool
+    """Show a tqdm bar."""
+
+    def __post_init__(self) -> None:
+        def need(cond: bool, key: str, valid: str) -> None:
+            if not cond:
+                raise ConfigError(
+                    f"config key {key!r} = {getattr(self, key)!r} is invalid; valid: {valid}"
+                )
+
+        need(self.episodes >= 1, "episodes", ">= 1")
+        need(self.num_envs >= 1, "num_envs", ">= 1")
+        need(self.updates_per_step >= 0, "updates_per_step", ">= 0")
+        need(self.buffer_size >= 1, "buffer_size", ">= 1")
+        need(1 <= self.batch_size <= self.buffer_size, "batch_size", "in [1, buffer_size]")
+        need(self.learning_starts >= self.batch_size, "learning_starts", ">= batch_size")
+        need(0.0 <= self.gamma <= 1.0, "gamma", "in [0, 1]")
+        need(self.lr > 0, "lr", "> 0")
+        need(0.0 <= self.eps_end <= 1.0, "eps_end", "in [0, 1]")
+        need(0.0 <= self.eps_start <= 1.0, "eps_start", "in [0, 1]")
+        need(self.eps_steps >= 1, "eps_steps", ">= 1")
+        need(self.target_update >= 1, "target_update", ">= 1")
+        need(len(self.hidden) >= 1 and min(self.hidden) >= 1, "hidden", "non-empty, sizes >= 1")
+        need(self.grad_clip is None or self.grad_clip > 0, "grad_clip", "null or > 0")
+        need(self.eval_episodes >= 0, "eval_episodes", ">= 0")
+        need(self.checkpoint_every >= 1, "checkpoint_every", ">= 1")
+        need(self.best_window >= 1, "best_window", ">= 1")
+        need(self.loss_log_every >= 1, "loss_log_every", ">= 1")
+        need(self.threads >= 1, "threads", ">= 1")
+        need(bool(self.out_dir), "out_dir", "a non-empty path")
+
+
+def recipe_path(name_or_path: str | Path) -> Path:
+    """``paper_ddqn`` -> the shipped recipe file; a path is returned as is."""
+    text = str(name_or_path)
+    if text.endswith((".yaml", ".yml")) or "/" in text:
+        return Path(text)
+    path = config_dir() / "train" / f"{text}.yaml"
+    if not path.is_file():
+        avail = sorted(p.stem for p in (config_dir() / "train").glob("*.yaml"))
+        raise ConfigError(f"unknown training recipe {text!r}; available: {', '.join(avail)}")
+    return path
+
+
+def load_config(
+    name_or_path: str | Path, overrides: dict[str, Any] | None = None
+) -> TrainConfig:
+    """Load a recipe strictly and apply ``key=value`` overrides (validated the same way)."""
+    path = recipe_path(name_or_path)
+    cfg = from_mapping(TrainConfig, read_yaml(path), source=str(path))
+    if overrides:
+        cfg = override(cfg, overrides, source="command-line overrides")
+    return cfg

@@ -1,0 +1,82 @@
+"""load_policy, yield-indicator and the variant comparison on tiny smoke runs."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+from typer.testing import CliRunner
+
+from dqjl_marl import core
+from dqjl_marl.cli import app
+from dqjl_marl.policies import Policy, rollout
+from dqjl_marl.train.policy import load_policy
+
+
+def test_load_policy(smoke_run):
+    pol = load_policy(smoke_run)
+    assert isinstance(pol, Policy)
+    assert pol.name == f"ddqn@{smoke_run.name}"
+    params = core.make_params("paper")
+    state = core.sample(params, core.keys_from_seeds(np.arange(16)))
+    for _ in range(30):
+        instr = pol(state, params)
+        assert instr.shape == state.x.shape and instr.dtype == bool
+        assert (instr.sum(axis=1) <= 1).all()
+        assert not (instr & ~core.observation.action_mask(state)[:, :-1]).any()
+        state, _ = core.step(state, instr, params)
+    _, m, _ = rollout(params, load_policy(smoke_run, "last"), state)
+    assert m["return"].shape == (16,)
+
+
+def test_load_policy_errors(tmp_path, smoke_run):
+    with pytest.raises(ValueError, match="not a training run folder"):
+        load_policy(tmp_path)
+    with pytest.raises(ValueError, match="run folder not found"):
+        load_policy(tmp_path / "nope")
+    with pytest.raises(ValueError, match="valid: best, last"):
+        load_policy(smoke_run, "worst")
+
+
+def test_yield_indicator_cli(smoke_run, tmp_path):
+    out = tmp_path / "tstar.json"
+    res = CliRunner().invoke(app, ["yield-indicator", "--run", str(smoke_run), "--n", "12",
+                                   "--v-b", "5", "--seed", "0", "--out", str(out)])
+    assert res.exit_code == 0, res.output
+    data = json.loads(out.read_text())
+    assert len(data["T_star"]) == 12 == len(data["vehicles"])
+    for v, t in zip(data["vehicles"], data["T_star"], strict=True):
+        assert v["instruction_step"] == t
+        assert v["instruction_time_s"] == (-1 if t < 0 else pytest.approx(t * data["dt"]))
+        assert {"slot", "lane", "x", "length"} <= set(v)
+    assert "emv_passing_time" in data["metrics"]
+    # an exact scenario file
+    scen = tmp_path / "scen.json"
+    scen.write_text(json.dumps(data["scenario"]))
+    res = CliRunner().invoke(app, ["yield-indicator", "--run", str(smoke_run),
+                                   "--scenario", str(scen)])
+    assert res.exit_code == 0, res.output
+    assert len(json.loads(res.output)["T_star"]) == 12
+    res = CliRunner().invoke(app, ["yield-indicator", "--run", str(tmp_path)])
+    assert res.exit_code == 2
+
+
+def test_variants_command_skips_finished_runs(tmp_path):
+    out = tmp_path / "cmp"
+    args = ["variants", "--recipe", "paper", "--seeds", "0", "--variants", "dqn,dueling",
+            "--episodes", "3", "--out", str(out), "--set", "eval_episodes=4",
+            "--set", "buffer_size=256", "--set", "batch_size=16", "--set", "learning_starts=16"]
+    res = CliRunner().invoke(app, args)
+    assert res.exit_code == 0, res.output
+    assert (out / "comparison.png").is_file() and (out / "table.md").is_file()
+    assert "Dueling DQN" in (out / "table.md").read_text()
+    stamp = (out / "paper__dqn__s0" / "summary.json").stat().st_mtime_ns
+    res = CliRunner().invoke(app, args)
+    assert res.exit_code == 0, res.output
+    assert (out / "paper__dqn__s0" / "summary.json").stat().st_mtime_ns == stamp
+    (out / "table.md").unlink()
+    res = CliRunner().invoke(app, ["variants", "--summarize-only", "--seeds", "0", "--out",
+                                   str(out)])
+    assert res.exit_code == 0, res.output
+    assert "DQN" in (out / "table.md").read_text()
