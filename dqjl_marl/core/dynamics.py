@@ -44,8 +44,9 @@ def _slots(shape: tuple[int, int]) -> np.ndarray:
 def _leaders(state_order: np.ndarray, x, v, length, lane, active):
     """Gap [m] and speed of each vehicle's same-lane leader (``inf`` gap if none), slot order."""
     rows = np.arange(x.shape[0])[:, None]
-    xs, vs, ls = x[rows, state_order], v[rows, state_order], length[rows, state_order]
-    ys, acts = lane[rows, state_order], active[rows, state_order]
+    flat = state_order + (np.arange(x.shape[0]) * x.shape[1])[:, None]
+    xs, vs, ls = (np.take(a.ravel(), flat) for a in (x, v, length))
+    ys, acts = np.take(lane.ravel(), flat), np.take(active.ravel(), flat)
     has = acts[:, :-1] & acts[:, 1:] & (ys[:, :-1] == ys[:, 1:])
     gap_s = np.full(x.shape, np.inf)
     vl_s = np.zeros(x.shape)
@@ -68,9 +69,10 @@ def collisions(order: np.ndarray, x, length, lane, active, d: float):
     collision get an all-pairs check. Positions are compared as they are (not as sort keys with a
     lane offset) so that the boundary case ``front + d == rear`` is exact in both lanes.
     """
-    rows = np.arange(x.shape[0])[:, None]
-    xs, ls = x[rows, order], length[rows, order]
-    ys, acts = lane[rows, order], active[rows, order]
+    # 1-d np.take with flat indices is ~4x faster than 2-d fancy indexing at large B.
+    flat = order + (np.arange(x.shape[0]) * x.shape[1])[:, None]
+    xs, ls = np.take(x.ravel(), flat), np.take(length.ravel(), flat)
+    ys, acts = np.take(lane.ravel(), flat), np.take(active.ravel(), flat)
     pair = (
         acts[:, :-1]
         & acts[:, 1:]
