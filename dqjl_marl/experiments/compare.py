@@ -9,19 +9,17 @@ stored in each folder's own summary.
 
 from __future__ import annotations
 
-import csv
-import io
 import json
 from pathlib import Path
 from typing import Any
 
 from dqjl_marl.config import ConfigError
 from dqjl_marl.experiments.evaluate import (
-    SUMMARY_METRICS,
+    OVERALL_CELL,
     TABLE_HEADER,
     _atomic_write,
-    _format,
     _stats,
+    cell_rows_csv,
     read_episodes,
     table_row,
 )
@@ -115,26 +113,11 @@ def compare(
 
 
 def _table_csv(result, labels, overall: bool) -> str:
-    buf = io.StringIO()
-    w = csv.writer(buf, lineterminator="\n")
-    keys = [*SUMMARY_METRICS, "emv_reduction_vs_siren"]
-    head = ["policy", "cell", "n_vehicles", "spacing", "v_b", "n"]
-    for k in keys:
-        head += [f"{k}_mean", f"{k}_ci"]
-    w.writerow(head)
-    for lab in labels:
-        pol = result["policies"][lab]
-        entries = (
-            [{"cell": "overall", "n_vehicles": None, "spacing": None, "v_b": None,
-              **pol["overall"]}] if overall else pol["cells"]
-        )
-        for c in entries:
-            rec = [lab, c["cell"], c["n_vehicles"], c["spacing"], c["v_b"], c["n"]]
-            for k in keys:
-                s = c.get(k)
-                rec += [s["mean"], s["ci"]] if s else ["", ""]
-            w.writerow([_format(v) for v in rec])
-    return buf.getvalue()
+    pols = result["policies"]
+    return cell_rows_csv(
+        (lab, [{**OVERALL_CELL, **pols[lab]["overall"]}] if overall else pols[lab]["cells"])
+        for lab in labels
+    )
 
 
 def _figures(result, labels, runs, common, suite, out: Path, ts_index: int | None) -> None:

@@ -24,7 +24,7 @@ import io
 import json
 import math
 import os
-from collections.abc import Callable
+from collections.abc import Callable, Iterable
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass
 from pathlib import Path
@@ -452,7 +452,12 @@ def write_summary(out: Path, summary: dict[str, Any]) -> None:
     _atomic_write(out / "cells.csv", cells_csv(summary))
 
 
-def cells_csv(summary: dict[str, Any], label: str | None = None) -> str:
+OVERALL_CELL = {"cell": "overall", "n_vehicles": None, "spacing": None, "v_b": None}
+
+
+def cell_rows_csv(groups: Iterable[tuple[str, Iterable[dict[str, Any]]]]) -> str:
+    """CSV of per-cell statistics: one row per ``(policy label, cell entry)`` in ``groups``,
+    with the mean and CI of every summary metric (shared by evaluate and compare)."""
     buf = io.StringIO()
     w = csv.writer(buf, lineterminator="\n")
     keys = [*SUMMARY_METRICS, "emv_reduction_vs_siren"]
@@ -460,14 +465,17 @@ def cells_csv(summary: dict[str, Any], label: str | None = None) -> str:
     for k in keys:
         head += [f"{k}_mean", f"{k}_ci"]
     w.writerow(head)
-    lab = label or summary["meta"]["policy"]
-    overall = {"cell": "overall", "n_vehicles": None, "spacing": None, "v_b": None,
-               **summary["overall"]}
-    for c in [*summary["cells"], overall]:
-        rec = [lab, c["cell"], c["n_vehicles"], c["spacing"], c["v_b"], c["n"]]
-        for k in keys:
-            s = c.get(k)
-            rec += [s["mean"], s["ci"]] if s else ["", ""]
-        w.writerow([_format(v) for v in rec])
+    for lab, entries in groups:
+        for c in entries:
+            rec = [lab, c["cell"], c["n_vehicles"], c["spacing"], c["v_b"], c["n"]]
+            for k in keys:
+                s = c.get(k)
+                rec += [s["mean"], s["ci"]] if s else ["", ""]
+            w.writerow([_format(v) for v in rec])
     return buf.getvalue()
+
+
+def cells_csv(summary: dict[str, Any], label: str | None = None) -> str:
+    lab = label or summary["meta"]["policy"]
+    return cell_rows_csv([(lab, [*summary["cells"], {**OVERALL_CELL, **summary["overall"]}])])
 
