@@ -128,7 +128,45 @@ def road_strip(state: core.State, params: core.Params) -> np.ndarray:
     return _road_strip(state, params, row=0)
 
 
-class CentralEnv(gym.Env):
+class RoadRendering:
+    """``render()``, ``close()`` and the human viewer, shared by both envs.
+
+    A subclass sets ``render_mode``, ``params`` and ``_viewer = None`` and defines
+    ``_render_state()`` (its batch-of-one core state, ``None`` before the first reset).
+    """
+
+    render_mode: str | None
+    params: core.Params
+    _viewer: Any
+
+    def _render_state(self) -> core.State | None:
+        raise NotImplementedError
+
+    def render(self) -> np.ndarray | None:
+        if self.render_mode is None:
+            gym.logger.warn(
+                "render() called without a render_mode; pass render_mode='rgb_array' or 'human'"
+            )
+            return None
+        if self._render_state() is None:
+            raise RuntimeError("render() called before reset(); call reset() first")
+        if self.render_mode == "rgb_array":
+            return road_strip(self._render_state(), self.params)
+        self._show()
+        return None
+
+    def close(self) -> None:
+        if self._viewer is not None:
+            self._viewer.close()
+            self._viewer = None
+
+    def _show(self) -> None:
+        if self._viewer is None:
+            self._viewer = make_viewer()
+        self._viewer.show(road_strip(self._render_state(), self.params))
+
+
+class CentralEnv(RoadRendering, gym.Env):
     """The DQJL centralized controller of Su et al. (TRB 2021), the paper's MDP.
 
     ## Description
@@ -316,29 +354,9 @@ class CentralEnv(gym.Env):
         """The current ``(K + 1,)`` bool action mask (sb3-contrib MaskablePPO convention)."""
         return self._mask
 
-    def render(self) -> np.ndarray | None:
-        if self.render_mode is None:
-            gym.logger.warn(
-                "render() called without a render_mode; pass render_mode='rgb_array' or 'human'"
-            )
-            return None
-        if self.state is None:
-            raise RuntimeError("render() called before reset(); call reset() first")
-        if self.render_mode == "rgb_array":
-            return road_strip(self.state, self.params)
-        self._show()
-        return None
-
-    def close(self) -> None:
-        if self._viewer is not None:
-            self._viewer.close()
-            self._viewer = None
-
     # Helpers --------------------------------------------------------------------------------
-    def _show(self) -> None:
-        if self._viewer is None:
-            self._viewer = make_viewer()
-        self._viewer.show(road_strip(self.state, self.params))
+    def _render_state(self) -> core.State | None:
+        return self.state
 
     def __getstate__(self) -> dict[str, Any]:
         d = self.__dict__.copy()

@@ -26,12 +26,11 @@ from dqjl_marl import core
 from dqjl_marl.core.dynamics import collisions
 from dqjl_marl.envs.central import (
     RENDER_MODES,
+    RoadRendering,
     central_observation_space,
     check_action,
     final_metrics,
     initial_state,
-    make_viewer,
-    road_strip,
 )
 
 OBSERVATIONS = ("local", "global")
@@ -69,7 +68,7 @@ class _ResetDict(dict):
         return self[key] if key in self else default
 
 
-class DQJLParallelEnv(ParallelEnv, EzPickle):
+class DQJLParallelEnv(RoadRendering, ParallelEnv, EzPickle):
     """The DQJL problem with one decentralized agent per vehicle (PettingZoo Parallel API).
 
     ## Description
@@ -381,24 +380,6 @@ class DQJLParallelEnv(ParallelEnv, EzPickle):
             raise RuntimeError("state() called before reset(); call reset() first")
         return core.observation.central(self._state)[0]
 
-    def render(self) -> np.ndarray | None:
-        if self.render_mode is None:
-            from gymnasium import logger
-
-            logger.warn("render() called without a render_mode; pass render_mode='rgb_array'")
-            return None
-        if self._state is None:
-            raise RuntimeError("render() called before reset(); call reset() first")
-        if self.render_mode == "rgb_array":
-            return road_strip(self._state, self.params)
-        self._show()
-        return None
-
-    def close(self) -> None:
-        if self._viewer is not None:
-            self._viewer.close()
-            self._viewer = None
-
     # Helpers --------------------------------------------------------------------------------
     def _observe(self, state: core.State) -> np.ndarray:
         if self.observation == "local":
@@ -422,10 +403,8 @@ class DQJLParallelEnv(ParallelEnv, EzPickle):
                 reward = np.where(hit, coll, lane0)
         return lane0, coll, reward
 
-    def _show(self) -> None:
-        if self._viewer is None:
-            self._viewer = make_viewer()
-        self._viewer.show(road_strip(self._state, self.params))
+    def _render_state(self) -> core.State | None:
+        return self._state
 
 
 def parallel_env(**kwargs: Any) -> DQJLParallelEnv:
