@@ -100,11 +100,6 @@ class State:
     def done(self) -> np.ndarray:
         return self.terminated | self.truncated
 
-    @property
-    def time(self) -> np.ndarray:
-        """(B,) elapsed time [s] is ``t * dt``; use ``params.dt`` to convert."""
-        return self.t
-
     def replace(self, **changes: np.ndarray) -> State:
         return dataclasses.replace(self, **changes)
 
