@@ -154,13 +154,9 @@ def run_simulation(
 
     keys = core.keys_from_seeds([seed])
     if scenario is not None:
-        specs = core.load_scenarios(scenario)
-        if not 0 <= index < len(specs):
-            raise ValueError(
-                f"--index {index} is invalid; {scenario} holds {len(specs)} scenario(s)"
-            )
-        state0 = core.exact(params, [specs[index]], keys=keys)
-        source = f"file {scenario}" + (f" [{index}]" if len(specs) > 1 else "")
+        spec = core.load_scenario(scenario, index, what="--index")
+        state0 = core.exact(params, [spec], keys=keys)
+        source = f"file {scenario} [{index}]"
     else:
         state0 = core.sample(params, keys, n=n, v_b=v_b, spacing=spacing)
         if n is None and spacing is None:

@@ -29,6 +29,7 @@ from dqjl_marl.core.rng import keys_from_generator, keys_from_seeds
 from dqjl_marl.core.scenario import (
     ScenarioError,
     exact,
+    load_scenario,
     load_scenarios,
     n_from_spacing,
     sample,
@@ -52,6 +53,7 @@ __all__ = [
     "limit_yields",
     "load_params",
     "load_preset",
+    "load_scenario",
     "load_scenarios",
     "make_params",
     "mean_ci",

@@ -344,3 +344,12 @@ def load_scenarios(path: str | Path) -> list[dict[str, Any]]:
     if not isinstance(data, list) or not data:
         raise ScenarioError(f"scenario file {path} must hold a scenario mapping or a list of them")
     return data
+
+
+def load_scenario(path: str | Path, index: int = 0, what: str = "scenario index") -> dict[str, Any]:
+    """Scenario ``index`` of a scenario file (:func:`load_scenarios`); a bad index is an error
+    naming ``what`` (e.g. the CLI option), the file and how many scenarios it holds."""
+    specs = load_scenarios(path)
+    if not 0 <= index < len(specs):
+        raise ScenarioError(f"{what} {index} is invalid; {path} holds {len(specs)} scenario(s)")
+    return specs[index]

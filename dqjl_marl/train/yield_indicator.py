@@ -41,13 +41,7 @@ def yield_indicator(
     policy = QPolicy(model, name=f"{cfg.variant}@{Path(run_dir).name}")
     keys = core.keys_from_seeds([seed])
     if scenario_file is not None:
-        specs = core.load_scenarios(scenario_file)
-        if not 0 <= scenario_index < len(specs):
-            raise ValueError(
-                f"scenario index {scenario_index} is invalid; {scenario_file} holds "
-                f"{len(specs)} scenario(s)"
-            )
-        state = core.exact(params, specs[scenario_index], keys=keys)
+        state = core.exact(params, core.load_scenario(scenario_file, scenario_index), keys=keys)
     else:
         state = core.sample(params, keys, n=n, v_b=v_b)
     final, metrics, _ = rollout(params, policy, state, seed=seed)
