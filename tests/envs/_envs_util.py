@@ -6,6 +6,16 @@ import math
 
 import numpy as np
 
+#: An exact scenario whose front lane-0 vehicle (x = 149) departs within the first steps, so the
+#: env tests see an agent leave mid-episode.
+SCENARIO = {
+    "x": [30.0, 60.0, 149.0, 45.0, 90.0],
+    "lane": [0, 0, 0, 1, 1],
+    "length": [4.5, 5.0, 4.0, 5.5, 4.2],
+    "b_star": [3.0, 3.5, 4.0, 2.5, 3.2],
+    "v_b": 5.0,
+}
+
 
 def same(a, b) -> bool:
     """Deep equality of env outputs that treats NaN as equal to NaN (dicts, lists, arrays)."""

@@ -8,7 +8,7 @@ import warnings
 
 import numpy as np
 import pytest
-from _envs_util import same
+from _envs_util import SCENARIO, same
 from pettingzoo.test import (
     api_test,
     max_cycles_test,
@@ -22,14 +22,6 @@ from pettingzoo.utils.conversions import parallel_to_aec
 from dqjl_marl import core
 from dqjl_marl.envs import dqjl_v0
 from dqjl_marl.envs.parallel import INFO_KEYS, DQJLParallelEnv
-
-SCENARIO = {
-    "x": [30.0, 60.0, 149.0, 45.0, 90.0],
-    "lane": [0, 0, 0, 1, 1],
-    "length": [4.5, 5.0, 4.0, 5.5, 4.2],
-    "b_star": [3.0, 3.5, 4.0, 2.5, 3.2],
-    "v_b": 5.0,
-}
 
 
 def random_actions(env, infos, rng, p_yield=0.05):

@@ -14,16 +14,10 @@ try:
 except ImportError as exc:  # pragma: no cover - torchrl is a runtime dependency
     pytest.skip(f"torchrl cannot be imported: {exc}", allow_module_level=True)
 
+from _envs_util import SCENARIO
+
 from dqjl_marl.envs import dqjl_v0
 from dqjl_marl.envs.central import CentralEnv
-
-SCENARIO = {
-    "x": [30.0, 60.0, 149.0, 45.0, 90.0],
-    "lane": [0, 0, 0, 1, 1],
-    "length": [4.5, 5.0, 4.0, 5.5, 4.2],
-    "b_star": [3.0, 3.5, 4.0, 2.5, 3.2],
-    "v_b": 5.0,
-}
 
 
 def wrap(**kw):
