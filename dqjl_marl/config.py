@@ -33,6 +33,19 @@ def _where(source: str | None) -> str:
     return f" (in {source})" if source else ""
 
 
+def field_checker(obj: Any, kind: str = "config key"):
+    """``need(cond, field, valid)`` for a dataclass's ``__post_init__``: raises a ConfigError
+    naming the field, its value and what is valid when ``cond`` is false."""
+
+    def need(cond: bool, field: str, valid: str) -> None:
+        if not cond:
+            raise ConfigError(
+                f"{kind} {field!r} = {getattr(obj, field)!r} is invalid; valid: {valid}"
+            )
+
+    return need
+
+
 def read_yaml(path: str | Path) -> dict[str, Any]:
     """Read a YAML mapping from ``path``; a missing file or a non-mapping is a ConfigError."""
     path = Path(path)

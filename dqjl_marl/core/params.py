@@ -13,7 +13,14 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Literal
 
-from dqjl_marl.config import ConfigError, config_dir, from_mapping, override, read_yaml
+from dqjl_marl.config import (
+    ConfigError,
+    config_dir,
+    field_checker,
+    from_mapping,
+    override,
+    read_yaml,
+)
 
 #: Largest number of vehicle slots. The counter-based random streams reserve 6 bits for the slot.
 K_LIMIT = 64
@@ -97,12 +104,7 @@ class Params:
     """``R_s`` [m]: the siren benchmark instructs vehicles whose rear is within this of the EMV."""
 
     def __post_init__(self) -> None:
-        def need(cond: bool, field: str, valid: str) -> None:
-            if not cond:
-                raise ConfigError(
-                    f"scenario parameter {field!r} = {getattr(self, field)!r} is invalid; "
-                    f"valid: {valid}"
-                )
+        need = field_checker(self, "scenario parameter")
 
         for f in dataclasses.fields(self):
             v = getattr(self, f.name)

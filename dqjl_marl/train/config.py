@@ -10,7 +10,14 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Literal
 
-from dqjl_marl.config import ConfigError, config_dir, from_mapping, override, read_yaml
+from dqjl_marl.config import (
+    ConfigError,
+    config_dir,
+    field_checker,
+    from_mapping,
+    override,
+    read_yaml,
+)
 
 LoggerName = Literal["csv", "tensorboard"]
 
@@ -75,11 +82,7 @@ class TrainConfig:
     """Show a tqdm bar."""
 
     def __post_init__(self) -> None:
-        def need(cond: bool, key: str, valid: str) -> None:
-            if not cond:
-                raise ConfigError(
-                    f"config key {key!r} = {getattr(self, key)!r} is invalid; valid: {valid}"
-                )
+        need = field_checker(self)
 
         need(self.episodes >= 1, "episodes", ">= 1")
         need(self.num_envs >= 1, "num_envs", ">= 1")
