@@ -9,6 +9,7 @@ import warnings
 import numpy as np
 import pytest
 from _envs_util import SCENARIO, same
+from gymnasium import spaces
 from pettingzoo.test import (
     api_test,
     max_cycles_test,
@@ -59,13 +60,23 @@ def test_api_test_on_aec():
     assert isinstance(dqjl_v0.env(), wrappers.OrderEnforcingWrapper)
 
 
+class _NoYield(DQJLParallelEnv):
+    """PettingZoo's ``max_cycles_test`` samples random actions from unseeded spaces; random
+    yields can collide and end the episode before ``max_cycles`` (geometric reaction delays can be
+    one step), which made the check flaky. Offering only "no instruction" keeps it exact."""
+
+    def action_space(self, agent):
+        super().action_space(agent)  # same name check as the real env
+        return spaces.Discrete(1)
+
+
 def test_max_cycles_test():
     # Full, slow traffic: every slot is an agent and nobody departs within the few test cycles,
     # as PettingZoo's check (median agent count over all possible agents) assumes.
     fixed = dict(n_min=20, n_max=20, speed_min=2.0, speed_max=2.0)
     mod = types.SimpleNamespace(
-        env=lambda **kw: dqjl_v0.env(**fixed, **kw),
-        parallel_env=lambda **kw: dqjl_v0.parallel_env(**fixed, **kw),
+        env=lambda **kw: wrappers.OrderEnforcingWrapper(parallel_to_aec(_NoYield(**fixed, **kw))),
+        parallel_env=lambda **kw: _NoYield(**fixed, **kw),
     )
     max_cycles_test(mod)
 
