@@ -15,10 +15,17 @@ from dataclasses import dataclass
 import numpy as np
 
 from dqjl_marl.core import rng
-from dqjl_marl.core.emv import emv_step, idm_acceleration, lane0_leader, passing_time
+from dqjl_marl.core.emv import (
+    emv_step,
+    emv_step_one,
+    idm_acceleration,
+    lane0_leader,
+    passing_time,
+    siren_instructions,
+)
 from dqjl_marl.core.params import Params
 from dqjl_marl.core.reward import combine, components
-from dqjl_marl.core.state import State, sort_order, take, where
+from dqjl_marl.core.state import State, make_state, sort_order, take, where
 
 
 @dataclass(frozen=True)
@@ -32,7 +39,8 @@ class StepResult:
     collision: np.ndarray
     """A collision happened in this step."""
     instructed: np.ndarray
-    """(B, K) vehicles that received a (new, valid) yield instruction in this step."""
+    """(B, K) vehicles that started yielding in this step: a (new, valid) instruction to a
+    connected vehicle, or the siren rule for an unconnected one (``rho < 1``)."""
     terminated: np.ndarray
     truncated: np.ndarray
 
@@ -60,36 +68,39 @@ def _leaders(state_order: np.ndarray, x, v, length, lane, active):
 
 def collisions(order: np.ndarray, x, length, lane, active, d: float):
     """Per-env collision flag ``(B,)`` and per-vehicle crash mask ``(B, K)`` (``None`` when no env
-    has a collision) for a ``(lane, x)``-sorted ``order``.
+    has a collision) for a ``(lane, x)``-sorted ``order`` (inactive slots last).
 
     Two on-segment vehicles in the same lane collide when ``follower front + d > leader rear``.
     Adjacent pairs in the sorted order suffice for the per-env flag: if a follower overlaps a
     vehicle further ahead, so does the vehicle just ahead of it. They do not for the per-vehicle
     mask (a follower can reach past a short vehicle into a long one), so the rare rows with a
-    collision get an all-pairs check. Positions are compared as they are (not as sort keys with a
-    lane offset) so that the boundary case ``front + d == rear`` is exact in both lanes.
+    collision get every pair, through running extremes along the sorted lane: a vehicle is hit
+    from behind when the largest ``front + d`` behind it passes its rear, and hits one ahead
+    when its ``front + d`` passes the smallest rear ahead of it. Positions are compared as they
+    are (not as sort keys with a lane offset) so that the boundary case ``front + d == rear`` is
+    exact in both lanes.
     """
+    B, K = x.shape
     # 1-d np.take with flat indices is ~4x faster than 2-d fancy indexing at large B.
-    flat = order + (np.arange(x.shape[0]) * x.shape[1])[:, None]
-    xs, ls = np.take(x.ravel(), flat), np.take(length.ravel(), flat)
+    flat = order + (np.arange(B) * K)[:, None] if B > 1 else order
+    xs, rears = np.take(x.ravel(), flat), np.take((x - length).ravel(), flat)
     ys, acts = np.take(lane.ravel(), flat), np.take(active.ravel(), flat)
-    pair = (
-        acts[:, :-1]
-        & acts[:, 1:]
-        & (ys[:, :-1] == ys[:, 1:])
-        & (xs[:, :-1] + d > xs[:, 1:] - ls[:, 1:])
-    )
+    pair = acts[:, :-1] & acts[:, 1:] & (ys[:, :-1] == ys[:, 1:]) & (xs[:, :-1] + d > rears[:, 1:])
     hit = pair.any(axis=1)
     crashed = None
     if np.count_nonzero(hit):
         h = np.nonzero(hit)[0]
-        xh, rear_h, ah = x[h], x[h] - length[h], active[h]
-        same = (lane[h][:, :, None] == lane[h][:, None, :]) & ah[:, :, None] & ah[:, None, :]
-        same &= ~np.eye(x.shape[1], dtype=bool)[None]
-        # pair[i, j]: follower i (front not ahead of j's) reaches within d of leader j's rear
-        pairs = same & (xh[:, :, None] <= xh[:, None, :]) & (xh[:, :, None] + d > rear_h[:, None])
+        reach, rear_h, ys_h, acts_h = xs[h] + d, rears[h], ys[h], acts[h]
+        crashed_s = np.zeros(reach.shape, dtype=bool)
+        for ln in (0, 1):
+            own = acts_h & (ys_h == ln)
+            # largest front + d strictly behind / smallest rear strictly ahead, in this lane
+            behind = np.maximum.accumulate(np.where(own, reach, -np.inf), axis=1)
+            ahead = np.minimum.accumulate(np.where(own, rear_h, np.inf)[:, ::-1], axis=1)[:, ::-1]
+            crashed_s[:, 1:] |= own[:, 1:] & (behind[:, :-1] > rear_h[:, 1:])
+            crashed_s[:, :-1] |= own[:, :-1] & (reach[:, :-1] > ahead[:, 1:])
         crashed = np.zeros(x.shape, dtype=bool)
-        crashed[h] = pairs.any(axis=2) | pairs.any(axis=1)
+        crashed[h[:, None], order[h]] = crashed_s
     return hit, crashed
 
 
@@ -105,7 +116,10 @@ def step(
     Args:
         state: the current batched state.
         instructions: ``(B, K)`` bool, the vehicles told to yield in this step. Instructions to
-            padding, departed or already-yielding vehicles do nothing.
+            padding, departed, already-yielding or unconnected vehicles do nothing; unconnected
+            vehicles (``state.connected`` False) yield by the siren rule instead
+            (:func:`~dqjl_marl.core.emv.siren_instructions` on ``state``, the state a policy
+            sees at the start of the step).
         params: the scenario family.
         freeze_done: rows whose episode has already ended stay as they are (reward 0), so a
             batch can run until its last episode ends. ``False`` steps them anyway.
@@ -119,8 +133,13 @@ def step(
     active = state.real & ~state.departed
     lane, v, x = state.lane, state.v, state.x
 
-    # 1. Instructions: z = 1 and a geometric reaction time on {1, 2, ...}.
-    instr = np.asarray(instructions, dtype=bool) & active & ~state.z
+    # 1. Instructions: z = 1 and a geometric reaction time on {1, 2, ...}. Only connected
+    #    vehicles can be instructed; unconnected ones react to the siren (rho < 1).
+    instr = np.asarray(instructions, dtype=bool)
+    unconnected = state.real & ~state.connected
+    if np.count_nonzero(unconnected):
+        instr = (instr & ~unconnected) | (siren_instructions(state, params) & unconnected)
+    instr = instr & active & ~state.z
     z = state.z | instr
     reaction = state.reaction
     instructed_at = state.instructed_at
@@ -185,9 +204,12 @@ def step(
     # 7. The EMV (SPEC 7): IDM behind the nearest lane-0 vehicle ahead, never overlapping it.
     lane0_new = active_new & (lane_new == 0)
     new_rear, new_v = lane0_leader(x_new, v_new, state.length, lane0_new)
-    emv_x, emv_v = emv_step(
-        params, state.emv_x, state.emv_v, state.emv_lead_rear, state.emv_lead_v, new_rear, new_v
-    )
+    emv_args = (state.emv_x, state.emv_v, state.emv_lead_rear, state.emv_lead_v, new_rear, new_v)
+    if len(new_rear) == 1:  # a single env: Python floats are ~4x cheaper than numpy calls
+        ex, ev = emv_step_one(params, *(float(a[0]) for a in emv_args))
+        emv_x, emv_v = np.array([ex]), np.array([ev])
+    else:
+        emv_x, emv_v = emv_step(params, *emv_args)
     emv_pass = state.emv_pass_time
     if np.count_nonzero(emv_x >= L):
         emv_pass = passing_time(params, state.t, state.emv_x, emv_x, emv_pass)
@@ -204,7 +226,7 @@ def step(
     if np.count_nonzero(cleared):
         clear_time = np.where(np.isnan(clear_time) & cleared, t_new * dt, clear_time)
 
-    new = State(
+    new = make_state(
         x=x_new,
         lane=lane_new,
         v=v_new,
@@ -213,6 +235,7 @@ def step(
         length=state.length,
         reaction=reaction,
         real=state.real,
+        connected=state.connected,
         departed=departed,
         crashed=state.crashed | crashed_now if crashed_now is not None else state.crashed,
         instructed_at=instructed_at,
@@ -299,12 +322,20 @@ def rollout_emv(state: State, params: Params, max_steps: int | None = None) -> S
     """Continue finished episodes without instructions until every EMV has passed ``L``.
 
     The MDP episode ends when lane 0 clears, before the EMV is through; its passing time needs the
-    rest of its drive. Where lane 0 is empty the EMV drives on the free road (lane 0 never refills:
-    pull-overs only go from lane 0 to lane 1); elsewhere (truncated with vehicles still in lane 0,
-    or a collision) the whole batch keeps following the dynamics with no new instructions and
-    collisions no longer ending anything. Only ``emv_pass_time`` of the result differs from the
-    input. An EMV still short of ``L`` after ``max_steps`` more steps (default: ten times the
-    episode limit; a lane-0 vehicle that can never pull over blocks it for good) keeps NaN.
+    rest of its drive. After the episode nobody is instructed anymore and collisions no longer end
+    anything: the EMV drives behind whatever stays in lane 0 (lane 0 never refills: pull-overs
+    only go from lane 0 to lane 1). Only ``emv_pass_time`` of the result differs from the input.
+    An EMV still short of ``L`` after ``max_steps`` more steps (default: ten times the episode
+    limit; a lane-0 vehicle that can never pull over blocks it for good) keeps NaN.
+    Nobody starts yielding after the episode: unconnected vehicles (``rho < 1``) do not apply
+    the siren rule here either, so that the siren benchmark gives the same numbers at any
+    ``rho`` (the siren rule belongs to the episode, as the controller does).
+
+    Where lane 0 is empty, or with ``car_following: none`` and pull-overs without a gap check
+    (the paper), the lane-0 vehicles no longer interact: stretches of their drives are computed
+    at once (:func:`_lane0_leaders`) and only the EMV is stepped (:func:`_drive_emv`). Otherwise
+    the whole dynamics is stepped (:func:`_rollout_by_steps`). Both give the numbers of stepping
+    :func:`step` on, bit for bit.
     """
     pending = np.isnan(state.emv_pass_time)
     if not pending.any():
@@ -314,55 +345,162 @@ def rollout_emv(state: State, params: Params, max_steps: int | None = None) -> S
         bound = int(np.ceil(params.road_length / (state.v_b.min() * params.dt)))
         max_steps = 10 * max(int(state.t_max.max()), bound) + 100
     emv_pass = state.emv_pass_time.copy()
-    free = pending & (state.n_lane0 == 0)
-    if free.any():
-        idx = np.nonzero(free)[0]
-        ex, ev, t = state.emv_x[idx], state.emv_v[idx], state.t[idx].copy()
-        out = np.full(idx.shape, np.nan)
-        inf, zero = np.full(idx.shape, np.inf), np.zeros(idx.shape)
-        for _ in range(max_steps):
-            nx, nv = emv_step(params, ex, ev, inf, zero, inf, zero)
-            out = passing_time(params, t, ex, nx, out)
-            ex, ev, t = nx, nv, t + 1
-            if not np.isnan(out).any():
-                break
-        emv_pass[idx] = out
-    blocked = pending & ~free
-    if blocked.any():
-        idx = np.nonzero(blocked)[0]
-        sub = take(state, idx)
-        if not params.pullover_requires_gap:
-            # Lane 1 can no longer affect the EMV: lane-0 vehicles follow (IDM) or ignore
-            # (constant speed) lane-0 leaders only, and pull over whatever lane 1 holds.
-            sub = sub.replace(departed=sub.departed | (sub.real & (sub.lane == 1)))
-        quiet = _no_termination(params)
-        prev = sub
-        for i in range(max_steps):
-            sub, _res = step(
-                sub, no_instructions(sub), quiet, freeze_done=False, check_collisions=False
-            )
-            emv_pass[idx] = sub.emv_pass_time
-            waiting = np.isnan(sub.emv_pass_time)
-            if i % 20 == 19:
-                # Rows whose state no longer changes are stuck for good (a stopped lane-0
-                # vehicle that can never find a gap): their EMV never passes.
-                waiting &= (
-                    (sub.x != prev.x).any(axis=1)
-                    | (sub.v != prev.v).any(axis=1)
-                    | (sub.lane != prev.lane).any(axis=1)
-                    | (sub.reaction != prev.reaction).any(axis=1)
-                    | (sub.emv_x != prev.emv_x)
-                    | (sub.emv_v != prev.emv_v)
-                )
-            if not waiting.any():
-                break
-            if not waiting.all():
-                sub, idx = take(sub, np.nonzero(waiting)[0]), idx[waiting]
-            if i % 20 == 19:
-                prev = sub
-            elif not waiting.all():
-                prev = take(prev, np.nonzero(waiting)[0])
+    independent = params.car_following == "none" and not params.pullover_requires_gap
+    fast = pending if independent else pending & (state.n_lane0 == 0)
+    if fast.any():
+        idx = np.nonzero(fast)[0]
+        emv_pass[idx] = _drive_emv(take(state, idx), params, max_steps)
+    slow = pending & ~fast
+    if slow.any():
+        idx = np.nonzero(slow)[0]
+        emv_pass[idx] = _rollout_by_steps(take(state, idx), params, max_steps)
     return state.replace(emv_pass_time=emv_pass)
+
+
+def _chunk(B: int, K: int) -> int:
+    """Steps of the lane-0 drives that :func:`_drive_emv` computes at once: 128 for one env
+    (the EMV of a random episode needs ~100 more steps after a collision; each chunk costs ~30
+    numpy calls), fewer for large batches (at most ~64k numbers per array), at least 16."""
+    return max(16, min(128, 65536 // (B * K)))
+
+
+def _drive_emv(sub: State, params: Params, max_steps: int) -> np.ndarray:
+    """``(B,)`` EMV passing times of ``sub`` driven on without instructions (NaN if not through
+    after ``max_steps`` steps), for lane-0 vehicles that do not interact with each other."""
+    L = params.road_length
+    out = np.full(sub.t.shape, np.nan)
+    x, v, reaction = sub.x, sub.v, sub.reaction
+    in0 = sub.active & (sub.lane == 0)
+    # the EMV's leader at the start of the next step (none once lane 0 is empty)
+    empty = ~in0.any(axis=1)
+    lead = (np.where(empty, np.inf, sub.emv_lead_rear), np.where(empty, 0.0, sub.emv_lead_v))
+    emv = (sub.emv_x, sub.emv_v)
+    t = sub.t
+    done = 0
+    while done < max_steps:
+        h = min(_chunk(*x.shape), max_steps - done)
+        if in0.any():
+            x, v, reaction, in0, rears, speeds = _lane0_leaders(
+                sub, params, t, x, v, reaction, in0, h
+            )
+        else:  # free road
+            rears, speeds = np.full((h, len(t)), np.inf), np.zeros((h, len(t)))
+        if len(t) == 1:
+            emv, lead, out = _emv_steps_one(params, emv, lead, rears, speeds, t, out)
+        else:
+            for j in range(h):
+                ex = emv[0]
+                emv = emv_step(params, *emv, *lead, rears[j], speeds[j])
+                lead = rears[j], speeds[j]
+                if np.count_nonzero(emv[0] >= L):
+                    out = passing_time(params, t + j, ex, emv[0], out)
+                    if not np.isnan(out).any():
+                        break
+        if not np.isnan(out).any():
+            break
+        done += h
+        t = t + h
+    return out
+
+
+def _emv_steps_one(params: Params, emv, lead, rears, speeds, t, out):
+    """:func:`emv_step` and :func:`passing_time` for ``len(rears)`` steps of a batch of one, in
+    Python floats (:func:`emv_step_one`)."""
+    L, dt = params.road_length, params.dt
+    ex, ev = float(emv[0][0]), float(emv[1][0])
+    lr, lv = float(lead[0][0]), float(lead[1][0])
+    t0 = int(t[0])
+    for j, (nr, nlv) in enumerate(zip(rears[:, 0].tolist(), speeds[:, 0].tolist(), strict=True)):
+        nx, nv = emv_step_one(params, ex, ev, lr, lv, nr, nlv)
+        if ex < L <= nx:  # as passing_time
+            out = np.array([(t0 + j + (L - ex) / max(nx - ex, 1e-12)) * dt])
+            break
+        ex, ev, lr, lv = nx, nv, nr, nlv
+    return (np.array([ex]), np.array([ev])), (np.array([lr]), np.array([lv])), out
+
+
+def _lane0_leaders(sub: State, params: Params, t, x, v, reaction, in0, h: int):
+    """The next ``h`` steps of the lane-0 vehicles ``in0`` without new instructions, at once.
+
+    Each drives on at constant speed or, if it yields, counts its reaction down and brakes with
+    the step's noisy deceleration until it stops and pulls over; departing or pulling over takes
+    it out of lane 0 for good. ``np.subtract.accumulate`` and ``np.add.accumulate`` run the
+    explicit Euler updates ``v = max(0, v - b dt)`` and ``x += v dt`` in the order of
+    :func:`step` (the clamp commutes: a speed at 0 stays 0), so the numbers are the same.
+
+    Returns:
+        ``x, v, reaction, in0`` after the ``h`` steps and the EMV's leader after each step,
+        rear and speed ``(h, B)`` as :func:`lane0_leader` (``inf`` and 0 if none).
+    """
+    dt, L = params.dt, params.road_length
+    B, K = x.shape
+    j = np.arange(h)
+    yielding = sub.z & in0
+    braking = yielding[..., None] & (j >= reaction[..., None])  # (B, K, h)
+    vs = np.zeros((B, K, h + 1))  # speeds at the start of steps 0..h
+    vs[..., 0] = v
+    if np.count_nonzero(braking):
+        b, k, s = np.nonzero(braking)
+        eps = params.decel_noise_lane0 * rng.normal(sub.key[b], rng.DECEL_NOISE, t[b] + s, k)
+        vs[b, k, s + 1] = np.maximum(0.0, sub.b_star[b, k] + eps) * dt
+        vs = np.maximum(np.subtract.accumulate(vs, axis=-1), 0.0)
+    else:
+        vs[..., 1:] = v[..., None]
+    steps = vs[..., :-1] * dt
+    steps[..., 0] += x  # x + v_0 dt, then + v_1 dt, ...: np.add.accumulate is sequential
+    xs = np.add.accumulate(steps, axis=-1)
+    vs = vs[..., 1:]
+    rear = xs - sub.length[..., None]
+    # in lane 0 after each step: neither pulled over (stopped while yielding) nor departed
+    stay = in0[..., None] & ~(yielding[..., None] & (vs == 0.0)) & ~(rear > L)
+    rear = np.where(stay, rear, np.inf)
+    lead = rear.argmin(axis=1)  # (B, h): the first slot on ties, as lane0_leader
+    bi, si = np.arange(B)[:, None], j[None, :]
+    lead_rear = rear[bi, lead, si]
+    lead_v = vs[bi, lead, si] * (lead_rear < np.inf)
+    reaction = np.where(yielding, np.maximum(reaction - h, 0), reaction)
+    return xs[..., -1], vs[..., -1], reaction, stay[..., -1], lead_rear.T, lead_v.T
+
+
+def _rollout_by_steps(sub: State, params: Params, max_steps: int) -> np.ndarray:
+    """``(B,)`` EMV passing times of ``sub`` by stepping the whole dynamics on without
+    instructions and with collisions no longer ending anything (NaN if not through after
+    ``max_steps`` steps, or once a row stops changing for good)."""
+    emv_pass = sub.emv_pass_time.copy()
+    idx = np.arange(len(emv_pass))
+    sub = sub.replace(connected=sub.real)  # no siren-rule yields after the episode
+    if not params.pullover_requires_gap:
+        # Lane 1 can no longer affect the EMV: lane-0 vehicles follow (IDM) or ignore
+        # (constant speed) lane-0 leaders only, and pull over whatever lane 1 holds.
+        sub = sub.replace(departed=sub.departed | (sub.real & (sub.lane == 1)))
+    quiet = _no_termination(params)
+    prev = sub
+    for i in range(max_steps):
+        sub, _res = step(
+            sub, no_instructions(sub), quiet, freeze_done=False, check_collisions=False
+        )
+        emv_pass[idx] = sub.emv_pass_time
+        waiting = np.isnan(sub.emv_pass_time)
+        if i % 20 == 19:
+            # Rows whose state no longer changes are stuck for good (a stopped lane-0
+            # vehicle that can never find a gap): their EMV never passes.
+            waiting &= (
+                (sub.x != prev.x).any(axis=1)
+                | (sub.v != prev.v).any(axis=1)
+                | (sub.lane != prev.lane).any(axis=1)
+                | (sub.reaction != prev.reaction).any(axis=1)
+                | (sub.emv_x != prev.emv_x)
+                | (sub.emv_v != prev.emv_v)
+            )
+        if not waiting.any():
+            break
+        if not waiting.all():
+            sub, idx = take(sub, np.nonzero(waiting)[0]), idx[waiting]
+        if i % 20 == 19:
+            prev = sub
+        elif not waiting.all():
+            prev = take(prev, np.nonzero(waiting)[0])
+    return emv_pass
 
 
 @functools.lru_cache(maxsize=32)

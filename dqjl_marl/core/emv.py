@@ -2,13 +2,18 @@
 
 The EMV is not part of the paper's MDP state or reward; it is simulated beside it, in lane 0,
 following the nearest lane-0 vehicle ahead with IDM, for the metrics and the siren benchmark.
+:func:`siren_instructions` is the one definition of the siren rule (SPEC 8): the ``siren``
+policy applies it to every vehicle, the dynamics to the unconnected ones (``rho < 1``).
 """
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from dqjl_marl.core.params import Params
+from dqjl_marl.core.state import State
 
 _MIN_GAP = 1e-2  # [m] keeps the IDM interaction term finite at (numerically) zero gap
 NO_LEADER = 1e12  # [m] gap used when there is no leader: the interaction term vanishes
@@ -87,6 +92,30 @@ def emv_step(
     return x_new, v_new
 
 
+def emv_step_one(
+    params: Params, x: float, v: float, lead_rear: float, lead_v: float,
+    new_lead_rear: float, new_lead_v: float,
+) -> tuple[float, float]:
+    """:func:`emv_step` of a single EMV in Python floats, the same numbers bit for bit.
+
+    Numpy calls on 1-element arrays cost ~0.5 us each; this is ~4x cheaper for a batch of
+    one. Every operation is the IEEE arithmetic of :func:`emv_step` and
+    :func:`idm_acceleration` in the same order; only the power goes through ``np.power`` (its
+    array loop can round differently from Python's ``**``).
+    """
+    v0, a, dt = params.emv_max_speed, params.emv_accel, params.dt
+    free = 1.0 - float(np.power(v / v0, 4.0))
+    root = 2.0 * math.sqrt(a * max(params.emv_decel, 1e-9))  # as in idm_acceleration
+    s_star = params.emv_min_gap + max(0.0, v * params.emv_headway + v * (v - lead_v) / root)
+    inter = s_star / max(lead_rear - x, _MIN_GAP)
+    acc = a * (free - inter * inter)
+    x_new = x + v * dt
+    v_new = min(max(v + acc * dt, 0.0), v0)
+    if x_new > new_lead_rear:
+        return new_lead_rear, min(v_new, new_lead_v)
+    return x_new, v_new
+
+
 def passing_time(
     params: Params, t: np.ndarray, x_old: np.ndarray, x_new: np.ndarray, current: np.ndarray
 ) -> np.ndarray:
@@ -95,3 +124,22 @@ def passing_time(
     crossed = np.isnan(current) & (x_old < L) & (x_new >= L)
     frac = (L - x_old) / np.maximum(x_new - x_old, 1e-12)
     return np.where(crossed, (t + frac) * params.dt, current)
+
+
+def siren_instructions(
+    state: State, params: Params, siren_range: float | None = None
+) -> np.ndarray:
+    """``(B, K)`` vehicles the siren rule instructs in this step (SPEC 8).
+
+    A vehicle is instructed at the first step in which it is ahead of the EMV (front beyond the
+    EMV front), in either lane, with its rear within ``R_s`` of the EMV's front; only
+    on-segment vehicles that do not yield yet are returned. ``state`` is the state at the start
+    of the step (the one a policy sees).
+
+    Args:
+        siren_range: ``R_s`` [m]; ``None`` uses ``params.siren_range``.
+    """
+    rs = params.siren_range if siren_range is None else siren_range
+    emv = state.emv_x[:, None]
+    rear_gap = state.x - state.length - emv
+    return state.real & ~state.departed & ~state.z & (state.x > emv) & (rear_gap <= rs)

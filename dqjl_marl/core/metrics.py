@@ -6,7 +6,8 @@ Per episode:
 - ``emv_passing_time`` [s]: EMV front from 0 to L, interpolated within the step. The MDP episode
   ends when lane 0 clears; the EMV's remaining drive is simulated (:func:`rollout_emv`).
 - ``collided``: a collision happened.
-- ``n_instructed``: vehicles that received a yield instruction.
+- ``n_instructed``: vehicles that yielded (received an instruction, or, for an unconnected
+  vehicle with ``rho < 1``, reacted to the siren rule): every yield that happened.
 - ``return``: sum of rewards.
 - ``vehicle_delay`` [s]: mean over the episode's vehicles of the time lost against driving at
   ``v_b`` while on the segment during the episode, ``lost distance / v_b``.

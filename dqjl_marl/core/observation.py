@@ -2,7 +2,8 @@
 
 Centralized (the paper's): ``(B, K, 6)`` float32 rows ``[x, y, v, z, b*, l]`` in SI units; rows of
 padding slots and departed vehicles are zero. Action mask ``(B, K + 1)``: a slot is selectable
-while it holds an on-segment vehicle with ``z = 0``; index ``K`` (instruct nobody) always is.
+while it holds a connected on-segment vehicle with ``z = 0``; index ``K`` (instruct nobody)
+always is. Unconnected vehicles (``rho < 1``) are observed like the others but never selectable.
 
 Multi-agent local: ``(B, K, 20)`` float32, one row per slot (see :data:`LOCAL_FEATURES`).
 Multi-agent global: ``(B, K, 7K)``: the flattened centralized matrix plus a one-hot slot index.
@@ -34,23 +35,37 @@ def central(state: State) -> np.ndarray:
     """``(B, K, 6)`` float32 centralized observation."""
     act = state.real & ~state.departed
     obs = np.empty((*state.x.shape, 6), dtype=np.float32)
-    # Column by column into one float32 array: ~1.7x faster than stack + astype.
-    for j, col in enumerate((state.x, state.lane, state.v, state.z, state.b_star, state.length)):
-        np.multiply(col, act, out=obs[..., j], casting="unsafe")
+    cols = (state.x, state.lane, state.v, state.z, state.b_star, state.length)
+    if act.size <= 1024:
+        # small batches: plain copies and one masking product are the fewest numpy calls
+        for j, col in enumerate(cols):
+            obs[..., j] = col
+        obs *= act[..., None]
+    else:
+        # Column by column into one float32 array: ~1.7x faster than stack + astype.
+        for j, col in enumerate(cols):
+            np.multiply(col, act, out=obs[..., j], casting="unsafe")
     return obs
 
 
 def action_mask(state: State) -> np.ndarray:
-    """``(B, K + 1)`` bool centralized action mask (last entry: instruct nobody, always True)."""
+    """``(B, K + 1)`` bool centralized action mask (last entry: instruct nobody, always True):
+    slot ``i`` while it holds a connected on-segment vehicle that does not yield yet."""
     B, K = state.x.shape
     mask = np.ones((B, K + 1), dtype=bool)
-    mask[:, :K] = state.real & ~state.departed & ~state.z
+    mask[:, :K] = instructable(state)
     return mask
 
 
+def instructable(state: State) -> np.ndarray:
+    """``(B, K)`` vehicles a controller can instruct now: connected, on the segment, ``z = 0``."""
+    return state.real & state.connected & ~state.departed & ~state.z
+
+
 def yield_mask(state: State) -> np.ndarray:
-    """``(B, K, 2)`` bool per-agent mask over {0 continue, 1 yield}: yield only while it can."""
-    can = state.real & ~state.departed & ~state.z
+    """``(B, K, 2)`` bool per-agent mask over {0 continue, 1 yield}: yield only while it can
+    (connected, on the segment, not yielding yet)."""
+    can = instructable(state)
     return np.stack((np.ones_like(can), can), axis=-1)
 
 
@@ -69,32 +84,30 @@ def local(state: State, params: Params) -> np.ndarray:
     B, K = x.shape
     L = params.road_length
     span = lane_span(L)  # as in state.sort_keys
-    rows = np.arange(B)[:, None]
-    order = state.order
-    act_s = state.active[rows, order]
-    lane_s = ln[rows, order]
-    key_s = np.where(act_s, lane_s * span + x[rows, order], 2.0 * span)
+    # slots in sorted order, as flat indices into the (B * K) arrays (1-d np.take is cheaper
+    # than 2-d fancy indexing)
+    sorted_at = (state.order + (np.arange(B) * K)[:, None]).ravel()
+    act_f = np.take(state.active.ravel(), sorted_at)
+    lane_f = np.take(ln.ravel(), sorted_at)
+    xs, ls = np.take(x.ravel(), sorted_at), np.take(length.ravel(), sorted_at)
+    vs, zs = np.take(v.ravel(), sorted_at), np.take(z.ravel(), sorted_at)
     offset = (np.arange(B) * (4.0 * span))[:, None]
-    flat = (key_s + offset).ravel()
-    xs, ls = x[rows, order].ravel(), length[rows, order].ravel()
-    vs, zs = v[rows, order].ravel(), z[rows, order].ravel()
-    act_f, lane_f = act_s.ravel(), lane_s.ravel()
+    flat = np.where(act_f, lane_f * span + xs, 2.0 * span) + offset.repeat(K, axis=1).ravel()
     lo, hi = (np.arange(B) * K)[:, None], (np.arange(B) * K + K)[:, None]
 
     out = np.zeros((B, K, LOCAL_DIM), dtype=np.float32)
-    out[..., :CENTRAL_DIM] = central_rows(state)
+    for j, c in enumerate((x, ln, v, z, state.b_star, length)):
+        out[..., j] = c  # own row (padding rows are zeroed at the end)
     col = CENTRAL_DIM
     for lane in (0, 1):
         q = (lane * span + x + offset).ravel()
-        own = (ln == lane).ravel()
+        left = np.searchsorted(flat, q, side="left").reshape(B, K)
         # leader: first key > q in the own lane (skips the vehicle itself), >= q in the other
-        lead = np.where(
-            own, np.searchsorted(flat, q, side="right"), np.searchsorted(flat, q, side="left")
-        ).reshape(B, K)
-        follow = np.searchsorted(flat, q, side="left").reshape(B, K) - 1
-        for pos, is_lead in ((lead, True), (follow, False)):
+        own = ln == lane
+        lead = np.where(own, np.searchsorted(flat, q, side="right").reshape(B, K), left)
+        for pos, is_lead in ((lead, True), (left - 1, False)):
             inside = (pos >= lo) & (pos < hi)
-            p = np.clip(pos, 0, B * K - 1)
+            p = np.minimum(np.maximum(pos, 0), B * K - 1)  # np.clip, without its overhead
             found = inside & act_f[p] & (lane_f[p] == lane)
             gap = (xs[p] - ls[p] - x) if is_lead else (x - length - xs[p])
             out[..., col] = np.where(found, gap, L)

@@ -102,6 +102,10 @@ class Params:
     """EMV IDM time headway [s]."""
     siren_range: float
     """``R_s`` [m]: the siren benchmark instructs vehicles whose rear is within this of the EMV."""
+    rho: float
+    """Penetration rate of connectivity in [0, 1]: each vehicle is connected with probability
+    ``rho`` (drawn per vehicle at scenario generation). Only connected vehicles can be
+    instructed (they are the agents); unconnected ones yield by the siren rule. 1: the paper."""
 
     def __post_init__(self) -> None:
         need = field_checker(self, "scenario parameter")
@@ -145,6 +149,7 @@ class Params:
         need(self.emv_min_gap >= 0, "emv_min_gap", ">= 0")
         need(self.emv_headway >= 0, "emv_headway", ">= 0")
         need(self.siren_range >= 0, "siren_range", ">= 0 m")
+        need(0.0 <= self.rho <= 1.0, "rho", "a number in [0, 1]")
 
     # Derived values -------------------------------------------------------------------------
     @property

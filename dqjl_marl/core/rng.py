@@ -30,6 +30,7 @@ REACTION = 5
 DECEL_NOISE = 6
 N_VEHICLES = 7
 SPEED = 8
+CONNECTED = 9  # per-vehicle connectivity (Bernoulli(rho)); drawn only when rho < 1
 
 _STEP_BITS = np.uint64(6)  # slot < 64
 _STREAM_SHIFT = np.uint64(40)
@@ -52,6 +53,18 @@ def mix64(x: np.ndarray) -> np.ndarray:
     return z.reshape(()) if scalar else z
 
 
+_U64 = (1 << 64) - 1
+_FEW = 4  # up to this many numbers, bits() hashes in Python ints
+
+
+def _mix64_int(x: int) -> int:
+    """:func:`mix64` of one Python int (the same bits, ~10x cheaper than on a numpy scalar)."""
+    z = (x + int(_GOLDEN)) & _U64
+    z = ((z ^ (z >> 30)) * int(_M1)) & _U64
+    z = ((z ^ (z >> 27)) * int(_M2)) & _U64
+    return z ^ (z >> 31)
+
+
 def keys_from_seeds(seeds: np.ndarray | list[int] | int) -> np.ndarray:
     """Episode keys from integer seeds (vectorised; the same seed gives the same key)."""
     s = np.asarray(seeds, dtype=np.int64).astype(np.uint64)
@@ -64,20 +77,47 @@ def keys_from_generator(rng: np.random.Generator, size: int) -> np.ndarray:
 
 
 def bits(
-    key: np.ndarray, stream: int, step: np.ndarray | int, slot: np.ndarray | int
+    key: np.ndarray, stream: int | np.ndarray, step: np.ndarray | int, slot: np.ndarray | int
 ) -> np.ndarray:
-    """64 random bits for each ``(key, stream, step, slot)`` (broadcast together)."""
-    counter = (
-        (np.uint64(stream) << _STREAM_SHIFT)
-        | (np.asarray(step, dtype=np.uint64) << _STEP_BITS)
-        | np.asarray(slot, dtype=np.uint64)
-    )
-    return mix64(np.asarray(key, dtype=np.uint64) ^ mix64(counter))
+    """64 random bits for each ``(key, stream, step, slot)`` (broadcast together).
+
+    Several streams can be drawn in one call (``stream`` an array): each number depends on its
+    own ``(key, stream, step, slot)`` only.
+    """
+    if isinstance(stream, int) and isinstance(step, int) and isinstance(slot, int):
+        counter = np.uint64(_mix64_int((stream << 40) | (step << 6) | slot))
+    elif np.size(key) <= _FEW and np.size(step) <= _FEW and np.size(slot) <= _FEW:
+        # a handful of numbers (a step of one env): Python ints beat a dozen numpy calls
+        b = np.broadcast(np.asarray(key, dtype=np.uint64), stream, step, slot)
+        out = [
+            _mix64_int(int(k) ^ _mix64_int((int(a) << 40) | (int(s) << 6) | int(c)))
+            for k, a, s, c in b
+        ]
+        return np.array(out, dtype=np.uint64).reshape(b.shape)
+    else:
+        counter = mix64(
+            (np.asarray(stream, dtype=np.uint64) << _STREAM_SHIFT)
+            | (np.asarray(step, dtype=np.uint64) << _STEP_BITS)
+            | np.asarray(slot, dtype=np.uint64)
+        )
+    return mix64(np.asarray(key, dtype=np.uint64) ^ counter)
+
+
+def to_uniform(h: np.ndarray) -> np.ndarray:
+    """Uniform floats in [0, 1) with 53 random bits from :func:`bits`."""
+    return (h >> _S11).astype(np.float64) * (1.0 / 9007199254740992.0)
+
+
+def to_normal(h: np.ndarray) -> np.ndarray:
+    """Standard normal draws from :func:`bits` (Box-Muller on the two 32-bit halves)."""
+    u1 = ((h >> _S32).astype(np.float64) + 1.0) * (1.0 / 4294967296.0)
+    u2 = (h & _MASK32).astype(np.float64) * (1.0 / 4294967296.0)
+    return np.sqrt(-2.0 * np.log(u1)) * np.cos(2.0 * np.pi * u2)
 
 
 def uniform(key, stream, step, slot) -> np.ndarray:
     """Uniform floats in [0, 1) with 53 random bits."""
-    return (bits(key, stream, step, slot) >> _S11).astype(np.float64) * (1.0 / 9007199254740992.0)
+    return to_uniform(bits(key, stream, step, slot))
 
 
 def uniform_open0(key, stream, step, slot) -> np.ndarray:
@@ -88,10 +128,7 @@ def uniform_open0(key, stream, step, slot) -> np.ndarray:
 
 def normal(key, stream, step, slot) -> np.ndarray:
     """Standard normal draws (Box-Muller on the two 32-bit halves of one hash)."""
-    h = bits(key, stream, step, slot)
-    u1 = ((h >> _S32).astype(np.float64) + 1.0) * (1.0 / 4294967296.0)
-    u2 = (h & _MASK32).astype(np.float64) * (1.0 / 4294967296.0)
-    return np.sqrt(-2.0 * np.log(u1)) * np.cos(2.0 * np.pi * u2)
+    return to_normal(bits(key, stream, step, slot))
 
 
 def geometric(key, stream, step, slot, p: float) -> np.ndarray:

@@ -22,6 +22,12 @@ from dqjl_marl.core.emv import lane0_leader
 from dqjl_marl.core.params import Params
 from dqjl_marl.core.state import State, sort_order
 
+#: Streams of :func:`sample`'s per-episode uniforms (step 0, slot 0): n, v_b, lane-0 coin.
+_EPISODE_STREAMS = np.array([rng.N_VEHICLES, rng.SPEED, rng.N_LANE0])
+#: Stream and step of its per-slot draws: length, position in lane 0 and 1, b* (attempt 0).
+_SLOT_STREAMS = np.array([[rng.LENGTH], [rng.POSITION], [rng.POSITION], [rng.DECEL]])
+_SLOT_STEPS = np.array([[0], [0], [1], [0]])
+
 
 class ScenarioError(ConfigError):
     """A scenario cannot be built: infeasible, or bad values. The message says which and why."""
@@ -73,74 +79,98 @@ def sample(
         raise ScenarioError("give n or spacing, not both")
     if spacing is not None:
         n = n_from_spacing(params, spacing)
+    # All of the episode's per-episode and per-slot hashes in two calls (each number depends on
+    # its own (key, stream, step, slot) only, so this is the same as one call per draw).
+    u_ep = rng.to_uniform(rng.bits(keys[:, None], _EPISODE_STREAMS, 0, 0))
+    kk = np.arange(K)[None, :]
+    h_slot = rng.bits(keys[:, None, None], _SLOT_STREAMS, _SLOT_STEPS, kk)
     if n is None:
-        u = rng.uniform(keys, rng.N_VEHICLES, 0, 0)
+        u = u_ep[:, 0]
         n_arr = params.n_min + np.floor(u * (params.n_max - params.n_min + 1)).astype(np.int64)
     else:
         n_f = _as_batch(n, B, "n", np.float64)
         if np.any(n_f != np.round(n_f)):
             raise ScenarioError(f"n must be an integer, got {n!r}")
         n_arr = n_f.astype(np.int64)
-    if np.any((n_arr < 1) | (n_arr > K)):
+    if ((n_arr < 1) | (n_arr > K)).any():
         bad = n_arr[(n_arr < 1) | (n_arr > K)][0]
         raise ScenarioError(f"n = {bad} vehicles is invalid; valid: 1 <= n <= K = {K}")
     if v_b is None:
-        u = rng.uniform(keys, rng.SPEED, 0, 0)
-        vb = params.speed_min + u * (params.speed_max - params.speed_min)
+        vb = params.speed_min + u_ep[:, 1] * (params.speed_max - params.speed_min)
     else:
         vb = _as_batch(v_b, B, "v_b", np.float64)
         if np.any(vb <= 0):
             raise ScenarioError(f"v_b must be > 0 m/s, got {v_b!r}")
 
     # Lane counts: n0 = floor(n/2) or ceil(n/2) with equal probability, at least 1.
-    coin = rng.uniform(keys, rng.N_LANE0, 0, 0) < 0.5
+    coin = u_ep[:, 2] < 0.5
     n0 = np.where(coin, n_arr // 2, (n_arr + 1) // 2)
     n0 = np.maximum(n0, 1)
     n1 = n_arr - n0
 
-    kk = np.arange(K)[None, :]
     kcol = keys[:, None]
     real = kk < n_arr[:, None]
     in0 = real & (kk < n0[:, None])
     in1 = real & ~in0
-    lane = np.where(in1, 1, 0).astype(np.int8)
+    lane = in1.astype(np.int8)
 
     # Per-vehicle attributes (slot order is random along each lane, so lengths are too).
-    u = rng.uniform(kcol, rng.LENGTH, 0, kk)
+    u = rng.to_uniform(h_slot[:, 0])
     length = np.where(real, params.length_min + u * (params.length_max - params.length_min), 0.0)
-    b_star = _draw_decel(params, kcol, kk, real)
+    b_star = _draw_decel(params, kcol, kk, real, rng.to_normal(h_slot[:, 3]))
 
     # Positions, per lane: stack vehicles with gaps g0 + spacings of m sorted U(0, F) points.
     g0, L = params.initial_gap, params.road_length
     x = np.zeros((B, K))
+    u_pos = rng.to_uniform(h_slot[:, 1:3])
     for in_lane, m, name in ((in0, n0, 0), (in1, n1, 1)):
         lane_len = np.where(in_lane, length, 0.0)
         free = L - lane_len.sum(axis=1) - m * g0
-        if np.any(free < 0):
+        if (free < 0).any():
             i = int(np.argmax(free < 0))
             raise ScenarioError(
                 f"infeasible scenario: lane {name} with {int(m[i])} vehicles (n = {int(n_arr[i])})"
                 f" does not fit in L = {L} m with {g0} m gaps (free length {free[i]:.2f} m)"
             )
         # j: index from upstream (0 = upstream-most). Slots run front (q = 0) to back.
-        first = np.where(name == 0, 0, n0)[:, None]
-        q = kk - first
+        q = kk - n0[:, None] if name else kk
         j = m[:, None] - 1 - q
         upstream_len = np.cumsum(lane_len[:, ::-1], axis=1)[:, ::-1] - lane_len
-        pts = np.where(in_lane, rng.uniform(kcol, rng.POSITION, name, kk) * free[:, None], np.inf)
-        pts = np.sort(pts, axis=1)
-        u_j = np.take_along_axis(pts, np.clip(j, 0, K - 1), axis=1)
+        pts = np.where(in_lane, u_pos[:, name] * free[:, None], np.inf)
+        pts.sort(axis=1)
+        # take_along_axis, but ~3x cheaper (slots outside the lane pick any value: masked below)
+        u_j = np.take(pts.ravel(), j + (np.arange(B) * K)[:, None], mode="clip")
         rear = (j + 1) * g0 + u_j + upstream_len
         x = np.where(in_lane, rear + length, x)
 
     v = np.where(real, vb[:, None], 0.0)
-    return _initial_state(params, keys, x, lane, v, b_star, length, real, vb)
+    connected = draw_connected(params, keys, real)
+    return _initial_state(params, keys, x, lane, v, b_star, length, real, connected, vb)
 
 
-def _draw_decel(params: Params, kcol: np.ndarray, kk: np.ndarray, real: np.ndarray) -> np.ndarray:
-    """``b* ~ N(mean, std)`` redrawn until inside ``[decel_min, decel_max]`` (vectorised)."""
+def draw_connected(params: Params, keys: np.ndarray, real: np.ndarray) -> np.ndarray:
+    """``(B, K)`` connectivity: each real vehicle is connected with probability ``params.rho``.
+
+    One uniform per slot from its own stream (:data:`rng.CONNECTED`), so the draw changes no
+    other draw of the episode; with ``rho = 1`` nothing is drawn and every real vehicle is
+    connected (the paper). Padding slots are never connected.
+    """
+    if params.rho >= 1.0:
+        return real.copy()
+    kk = np.arange(real.shape[1])[None, :]
+    u = rng.uniform(np.asarray(keys, dtype=np.uint64)[:, None], rng.CONNECTED, 0, kk)
+    return real & (u < params.rho)
+
+
+def _draw_decel(
+    params: Params, kcol: np.ndarray, kk: np.ndarray, real: np.ndarray, first: np.ndarray
+) -> np.ndarray:
+    """``b* ~ N(mean, std)`` redrawn until inside ``[decel_min, decel_max]`` (vectorised).
+
+    ``first``: the standard normals of attempt 0, ``rng.normal(kcol, rng.DECEL, 0, kk)``.
+    """
     lo, hi = params.decel_min, params.decel_max
-    b = params.decel_mean + params.decel_std * rng.normal(kcol, rng.DECEL, 0, kk)
+    b = params.decel_mean + params.decel_std * first
     bad = real & ((b < lo) | (b > hi))
     attempt = 0
     while bad.any():
@@ -168,6 +198,7 @@ def _initial_state(
     b_star: np.ndarray,
     length: np.ndarray,
     real: np.ndarray,
+    connected: np.ndarray,
     v_b: np.ndarray,
 ) -> State:
     B, K = x.shape
@@ -183,6 +214,7 @@ def _initial_state(
         length=length,
         reaction=np.zeros((B, K), dtype=np.int32),
         real=real,
+        connected=connected & real,
         departed=np.zeros((B, K), dtype=bool),
         crashed=np.zeros((B, K), dtype=bool),
         instructed_at=np.full((B, K), -1, dtype=np.int32),
@@ -209,15 +241,19 @@ def _initial_state(
 # Exact scenarios --------------------------------------------------------------------------------
 
 EXACT_KEYS = ("x", "lane", "length", "b_star", "v_b")
+#: Optional exact-scenario keys: ``connected`` (one bool per vehicle; default: drawn with rho).
+EXACT_OPTIONAL = ("connected",)
 
 
 def _check_exact(params: Params, spec: Mapping[str, Any], where: str) -> dict[str, np.ndarray]:
     if not isinstance(spec, Mapping):
         raise ScenarioError(f"{where}: a scenario must be a mapping with keys {EXACT_KEYS}")
-    unknown = sorted(set(spec) - set(EXACT_KEYS))
+    unknown = sorted(set(spec) - set(EXACT_KEYS) - set(EXACT_OPTIONAL))
     missing = [k for k in EXACT_KEYS if k not in spec]
     if unknown:
-        raise ScenarioError(f"{where}: unknown scenario key(s) {unknown}; valid: {EXACT_KEYS}")
+        raise ScenarioError(
+            f"{where}: unknown scenario key(s) {unknown}; valid: {EXACT_KEYS + EXACT_OPTIONAL}"
+        )
     if missing:
         raise ScenarioError(f"{where}: missing scenario key(s) {missing}")
     out: dict[str, np.ndarray] = {}
@@ -269,6 +305,19 @@ def _check_exact(params: Params, spec: Mapping[str, Any], where: str) -> dict[st
                     f" (front {out['x'][a]} m + d = {params.safety_gap} m > rear {rear[b]} m)"
                 )
     out["v_b"] = np.float64(vb)
+    if spec.get("connected") is not None:
+        conn = spec["connected"]
+        if (
+            isinstance(conn, str | bytes)
+            or not isinstance(conn, Sequence | np.ndarray)
+            or len(conn) != n
+            or not all(isinstance(c, bool | np.bool_) for c in conn)
+        ):
+            raise ScenarioError(
+                f"{where}: 'connected' = {conn!r} is invalid; valid: a list of {n} booleans"
+                " (true/false, one per vehicle, in the order of 'x')"
+            )
+        out["connected"] = np.asarray(conn, dtype=bool)
     return out
 
 
@@ -277,7 +326,9 @@ def exact(
     scenarios: Mapping[str, Any] | Sequence[Mapping[str, Any]],
     keys: np.ndarray | None = None,
 ) -> State:
-    """States from exact scenarios ``{"x", "lane", "length", "b_star", "v_b"}`` (one or a list).
+    """States from exact scenarios ``{"x", "lane", "length", "b_star", "v_b"}`` (one or a list),
+    each with an optional ``"connected"`` list (one bool per vehicle; by default every vehicle
+    is connected with probability ``params.rho``, drawn from its key as in :func:`sample`).
 
     Vehicles are stored in the canonical slot order (lane 0 front to back, then lane 1 front to
     back), the same order as random draws, so a learned policy sees what it was trained on.
@@ -297,6 +348,8 @@ def exact(
     x, length, b_star = np.zeros((B, K)), np.zeros((B, K)), np.zeros((B, K))
     lane = np.zeros((B, K), dtype=np.int8)
     real = np.zeros((B, K), dtype=bool)
+    given = np.zeros((B, K), dtype=bool)  # connectivity given by the scenario
+    has_given = np.zeros(B, dtype=bool)
     vb = np.zeros(B)
     for i, spec in enumerate(specs):  # input validation, not the hot path
         s = _check_exact(params, spec, f"scenario {i}")
@@ -306,8 +359,11 @@ def exact(
         length[i, :n], b_star[i, :n] = s["length"][order], s["b_star"][order]
         real[i, :n] = True
         vb[i] = s["v_b"]
+        if "connected" in s:
+            given[i, :n], has_given[i] = s["connected"][order], True
     v = np.where(real, vb[:, None], 0.0)
-    return _initial_state(params, keys, x, lane, v, b_star, length, real, vb)
+    connected = np.where(has_given[:, None], given, draw_connected(params, keys, real))
+    return _initial_state(params, keys, x, lane, v, b_star, length, real, connected, vb)
 
 
 def canonical_order(x: np.ndarray, lane: np.ndarray) -> np.ndarray:
@@ -316,7 +372,8 @@ def canonical_order(x: np.ndarray, lane: np.ndarray) -> np.ndarray:
 
 
 def to_exact(state: State, row: int = 0) -> dict[str, Any]:
-    """The initial-state description of batch row ``row`` as an exact-scenario mapping."""
+    """The initial-state description of batch row ``row`` as an exact-scenario mapping
+    (with its ``connected`` list, so that :func:`exact` rebuilds the same vehicles)."""
     m = state.real[row]
     return {
         "x": state.x[row, m].tolist(),
@@ -324,6 +381,7 @@ def to_exact(state: State, row: int = 0) -> dict[str, Any]:
         "length": state.length[row, m].tolist(),
         "b_star": state.b_star[row, m].tolist(),
         "v_b": float(state.v_b[row]),
+        "connected": state.connected[row, m].astype(bool).tolist(),
     }
 
 

@@ -33,6 +33,9 @@ class State:
     """(B, K) int32 hidden remaining reaction steps ``r``."""
     real: np.ndarray
     """(B, K) bool slot holds a real vehicle (False: padding)."""
+    connected: np.ndarray
+    """(B, K) bool the vehicle is connected (V2I): only connected vehicles can be instructed;
+    unconnected ones yield by the siren rule (False for padding)."""
     departed: np.ndarray
     """(B, K) bool the vehicle's rear has passed L (it no longer counts)."""
     crashed: np.ndarray
@@ -87,6 +90,11 @@ class State:
         return self.real & ~self.departed
 
     @property
+    def unconnected(self) -> np.ndarray:
+        """(B, K) real vehicles that are not connected (they react to the siren only)."""
+        return self.real & ~self.connected
+
+    @property
     def n_vehicles(self) -> np.ndarray:
         """(B,) real vehicles in the episode."""
         return self.real.sum(axis=1)
@@ -101,10 +109,33 @@ class State:
         return self.terminated | self.truncated
 
     def replace(self, **changes: np.ndarray) -> State:
-        return dataclasses.replace(self, **changes)
+        unknown = changes.keys() - _FIELD_SET
+        if unknown:
+            raise TypeError(f"unknown State field(s) {sorted(unknown)}; valid: {list(FIELDS)}")
+        return _new({**self.__dict__, **changes})
 
 
 FIELDS = tuple(f.name for f in dataclasses.fields(State))
+_FIELD_SET = frozenset(FIELDS)
+
+
+def _new(fields: dict[str, np.ndarray]) -> State:
+    """A :class:`State` from a complete ``{field: array}`` dict, without the frozen dataclass's
+    ``__init__`` (one ``object.__setattr__`` per field: ~10x the cost, ~5 us per state, which
+    matters for a single env's step)."""
+    state = object.__new__(State)
+    state.__dict__.update(fields)
+    return state
+
+
+def make_state(**fields: np.ndarray) -> State:
+    """``State(**fields)`` for the hot paths (every field must be given, no other)."""
+    if fields.keys() != _FIELD_SET:
+        raise TypeError(
+            f"make_state needs exactly the State fields; missing: "
+            f"{sorted(_FIELD_SET - fields.keys())}, unknown: {sorted(fields.keys() - _FIELD_SET)}"
+        )
+    return _new(fields)
 
 
 def where(mask: np.ndarray, new: State, old: State) -> State:
@@ -114,7 +145,7 @@ def where(mask: np.ndarray, new: State, old: State) -> State:
         a, b = getattr(new, name), getattr(old, name)
         m = mask.reshape((-1,) + (1,) * (a.ndim - 1))
         out[name] = np.where(m, a, b)
-    return State(**out)
+    return _new(out)
 
 
 def replace_rows(state: State, rows: np.ndarray, sub: State) -> State:
@@ -128,17 +159,17 @@ def replace_rows(state: State, rows: np.ndarray, sub: State) -> State:
         a = getattr(state, name).copy()
         a[rows] = getattr(sub, name)
         out[name] = a
-    return State(**out)
+    return _new(out)
 
 
 def take(state: State, rows: np.ndarray | slice | list[int]) -> State:
     """The sub-batch of ``rows``."""
-    return State(**{name: getattr(state, name)[rows] for name in FIELDS})
+    return _new({name: getattr(state, name)[rows] for name in FIELDS})
 
 
 def concat(states: list[State]) -> State:
     """Stack batches along the batch axis (all must have the same K)."""
-    return State(**{name: np.concatenate([getattr(s, name) for s in states]) for name in FIELDS})
+    return _new({name: np.concatenate([getattr(s, name) for s in states]) for name in FIELDS})
 
 
 def lane_span(road_length: float) -> float:

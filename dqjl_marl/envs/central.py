@@ -183,8 +183,10 @@ class CentralEnv(RoadRendering, gym.Env):
     ``Discrete(K + 1)`` (``K = 20`` in ``paper``): ``a < K`` tells the vehicle in slot ``a`` to
     yield; ``a = K`` tells nobody (the paper's ``-1``). ``info["action_mask"]`` (bool, ``K + 1``)
     and :meth:`action_masks` (the sb3-contrib MaskablePPO convention) mark the valid actions:
-    ``K`` always, and every slot holding an on-segment vehicle that does not yield yet (for
-    gymnasium's sampler: ``action_space.sample(mask=mask.astype(np.int8))``). A masked
+    ``K`` always, and every slot holding a connected on-segment vehicle that does not yield yet
+    (for gymnasium's sampler: ``action_space.sample(mask=mask.astype(np.int8))``). With a
+    penetration rate ``rho < 1`` (keyword ``rho``) unconnected vehicles are never selectable:
+    they are observed like the others and yield by the siren rule. A masked
     action that is in range is a no-op and sets ``info["invalid_action"] = True``. Python ints,
     numpy integer scalars and 0-d integer arrays are accepted; a bool, float, string or a value
     outside ``0..K`` raises ``ValueError``.

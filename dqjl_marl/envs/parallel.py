@@ -80,7 +80,12 @@ class DQJLParallelEnv(RoadRendering, ParallelEnv, EzPickle):
 
     Agents are named ``vehicle_<i>`` for slot ``i`` (slots: lane 0 front to back, then lane 1
     front to back at reset). ``possible_agents`` lists all ``K`` slots; ``agents`` holds the
-    real vehicles still taking part.
+    connected real vehicles still taking part.
+
+    With a penetration rate ``rho < 1`` only connected vehicles are agents: an unconnected
+    vehicle is never in ``agents`` (like a padding slot) and yields by the siren rule
+    (:func:`dqjl_marl.core.emv.siren_instructions`), but it is still a vehicle in :meth:`state`
+    and in the agents' observations (as a neighbour).
 
     ## Action Space
 
@@ -128,7 +133,11 @@ class DQJLParallelEnv(RoadRendering, ParallelEnv, EzPickle):
     A vehicle whose rear passes ``L`` terminates: its last observation and reward come once,
     then it leaves ``agents``. When lane 0 clears or a collision ends the episode every
     remaining agent terminates; at ``T_max`` or after ``max_cycles`` steps every remaining agent
-    (except one departing in that step) truncates. Then ``agents == []`` and
+    (except one departing in that step) truncates. With ``rho < 1`` the episode can outlive its
+    agents (the last connected vehicle departs, or none is connected at reset, when ``reset``
+    returns empty dicts): the env then runs it to its end at once with no instructions (the
+    unconnected vehicles still follow the siren rule), so that the metrics cover the whole
+    episode; the rewards of those steps reach no agent. Then ``agents == []`` and
     :attr:`episode_metrics` holds the SPEC 7 metrics (a plain dict as in ``CentralEnv``,
     computed on first access; ``None`` during an episode). They are not put in ``infos``,
     whose keys (:data:`INFO_KEYS`) and shapes never change after the first reset. Every agent's
@@ -246,7 +255,7 @@ class DQJLParallelEnv(RoadRendering, ParallelEnv, EzPickle):
         state = initial_state(self.params, key, options)
         self._state = state
         self._final = self._metrics = None
-        self._live = live = state.real[0].copy()
+        self._live = live = state.real[0] & state.connected[0]
         obs_all = self._observe(state)
         ymask = core.observation.yield_mask(state)[0]
         self._can_yield = ymask[:, 1]
@@ -267,6 +276,8 @@ class DQJLParallelEnv(RoadRendering, ParallelEnv, EzPickle):
                 "t": 0,
             }
         self.agents = [a for i, a in enumerate(self.possible_agents) if live[i]]
+        if not self.agents:  # rho < 1 and no vehicle connected: nobody can act
+            self._state = self._final = self._run_out(state)
         if self.render_mode == "human":
             self._show()
         return obs, infos
@@ -359,6 +370,8 @@ class DQJLParallelEnv(RoadRendering, ParallelEnv, EzPickle):
         elif any_departing:
             self._live = live & ~departing
             self.agents = [a for a, d in zip(names, dep, strict=True) if not d]
+            if not self.agents:  # rho < 1: only unconnected vehicles are left
+                self._state = self._final = self._run_out(new)
         if self.render_mode == "human":
             self._show()
         return obs, rewards, terms, truncs, infos
@@ -381,6 +394,15 @@ class DQJLParallelEnv(RoadRendering, ParallelEnv, EzPickle):
         return core.observation.central(self._state)[0]
 
     # Helpers --------------------------------------------------------------------------------
+    def _run_out(self, state: core.State) -> core.State:
+        """``state`` advanced to its episode's end with no instructions (unconnected vehicles
+        still yield by the siren rule): an episode whose agents are all gone (``rho < 1``)."""
+        while not state.done[0]:
+            if self.max_cycles is not None and int(state.t[0]) >= self.max_cycles:
+                return state.replace(truncated=np.ones(1, dtype=bool))
+            state, _ = core.step(state, core.no_instructions(state), self.params)
+        return state
+
     def _observe(self, state: core.State) -> np.ndarray:
         if self.observation == "local":
             return core.observation.local(state, self.params)[0]

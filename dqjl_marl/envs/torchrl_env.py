@@ -8,7 +8,8 @@ Description:
 Action Space:
     ``action``: ``Categorical(K + 1)`` index per row (TorchRL's ``QValueModule`` with
     ``action_space="categorical"`` writes it). ``a < K`` instructs slot ``a``; ``a = K`` nobody.
-    A masked action (``action_mask`` False) is a no-op, as in the Gymnasium env.
+    A masked action (``action_mask`` False) is a no-op, as in the Gymnasium env. With
+    ``rho < 1`` the mask excludes unconnected vehicles (they yield by the siren rule).
 
 Observation Space:
     ``observation``: ``(B, K, 6)`` float32 rows ``[x, y, v, z, b*, l]`` in SI units

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from dqjl_marl.core.emv import siren_instructions
 from dqjl_marl.core.observation import action_mask
 from dqjl_marl.core.params import Params
 from dqjl_marl.core.state import State
@@ -38,18 +39,21 @@ class NonePolicy(Policy):
 
 
 class AllNow(Policy):
-    """Instruct every vehicle at ``t = 0``."""
+    """Instruct every (connected) vehicle at ``t = 0``."""
 
     name = "all_now"
 
     def __call__(self, state: State, params: Params) -> np.ndarray:
-        return state.real & ~state.departed & ~state.z & (state.t[:, None] == 0)
+        can = state.real & state.connected & ~state.departed & ~state.z
+        return can & (state.t[:, None] == 0)
 
 
 class Siren(Policy):
     """The paper's benchmark (SPEC 8): a vehicle is instructed at the first step in which it is
     ahead of the EMV (front beyond the EMV front), in either lane, with its rear within
     ``params.siren_range`` of the EMV's front. Lane 0 pulls over, lane 1 brakes.
+    The rule is :func:`dqjl_marl.core.emv.siren_instructions`, which the dynamics also apply to
+    unconnected vehicles (``rho < 1``), so the policy and those vehicles behave alike.
 
     Args:
         siren_range: overrides ``params.siren_range`` [m] when given.
@@ -63,10 +67,7 @@ class Siren(Policy):
         self.siren_range = siren_range
 
     def __call__(self, state: State, params: Params) -> np.ndarray:
-        rs = params.siren_range if self.siren_range is None else self.siren_range
-        emv = state.emv_x[:, None]
-        rear_gap = state.x - state.length - emv
-        return state.real & ~state.departed & ~state.z & (state.x > emv) & (rear_gap <= rs)
+        return siren_instructions(state, params, self.siren_range)
 
 
 class RandomPolicy(Policy):
@@ -96,8 +97,9 @@ class RandomPolicy(Policy):
 
 def to_central_action(state: State, instructions: np.ndarray) -> np.ndarray:
     """``(B,)`` centralized actions from instruction masks: the most downstream instructed
-    vehicle that can still be instructed, or ``K`` (nobody)."""
-    valid = instructions & state.real & ~state.departed & ~state.z
+    vehicle that can still be instructed (on the segment, not yielding, connected), or ``K``
+    (nobody)."""
+    valid = instructions & action_mask(state)[:, : state.n_slots]
     score = np.where(valid, state.x, -np.inf)
     a = score.argmax(axis=1)
     return np.where(valid.any(axis=1), a, state.n_slots)

@@ -55,7 +55,7 @@ from typing import Any
 import numpy as np
 
 from dqjl_marl.core import rng
-from dqjl_marl.core.emv import lane0_leader
+from dqjl_marl.core.emv import lane0_leader, siren_instructions
 from dqjl_marl.core.params import Params
 from dqjl_marl.core.state import State, sort_order
 from dqjl_marl.sumo.network import (
@@ -360,6 +360,7 @@ def run_episode(
 
     # Insert the scenario (slot k is vehicle "v<k>", its own vType "t<k>").
     real = state.real[0]
+    unconnected = real & ~state.connected[0]  # rho < 1: these yield by the siren rule (SPEC 8)
     slots = np.nonzero(real)[0]
     ids = [f"v{k}" for k in range(K)]
     lane0 = state.lane[0].astype(int)
@@ -450,8 +451,10 @@ def run_episode(
         # --- the system decides (state at model time t) ---------------------------------
         on_seg = real & ~gone & (x - length <= L)
         if not controller.bluelight:
-            live = live_state(t) if controller.needs_state else None
+            live = live_state(t) if controller.needs_state or unconnected.any() else None
             req = np.asarray(controller.instruct(t, live, params), dtype=bool).reshape(-1)[:K]
+            if unconnected.any():  # as core.step: no instruction reaches them, the siren does
+                req = (req & ~unconnected) | (siren_instructions(live, params)[0] & unconnected)
             new = req & on_seg & ~z
             if new.any():
                 cols = np.nonzero(new)[0]

@@ -279,3 +279,37 @@ def test_batch_equals_single_envs():
             assert np.array_equal(info["action_mask"], core.observation.action_mask(state)[i])
             done[i] = term or trunc
     assert done.any() or steps == 60
+
+
+def test_partial_connectivity_masks_and_siren_rule():
+    """rho < 1: the mask never offers an unconnected vehicle; those yield by the siren rule."""
+    from dqjl_marl.core.emv import siren_instructions
+
+    env = gym.make("dqjl/Central-v0", rho=0.5, complete_emv=False)
+    rng = np.random.default_rng(0)
+    n_unconnected_yields = 0
+    for seed in range(20):
+        _, info = env.reset(seed=seed)
+        base = env.unwrapped
+        done = False
+        while not done:
+            pre = base.state
+            unc = pre.unconnected[0]
+            mask = info["action_mask"]
+            assert not mask[:-1][unc].any() and mask[-1]
+            expect = siren_instructions(pre, base.params)[0] & unc
+            a = random_valid(rng, mask)
+            _, _, term, trunc, info = env.step(a)
+            post = base.state
+            np.testing.assert_array_equal((post.z[0] & ~pre.z[0]) & unc, expect)
+            n_unconnected_yields += int(expect.sum())
+            assert not info["invalid_action"]
+            done = term or trunc
+    assert n_unconnected_yields > 0
+    # An unconnected slot is a masked action: a no-op flagged invalid.
+    scen = {**SCENARIO, "connected": [False, True, True, True, True]}
+    _, info = env.reset(seed=0, options={"scenario": scen})
+    slot = int(np.flatnonzero(~env.unwrapped.state.connected[0] & env.unwrapped.state.real[0])[0])
+    assert not info["action_mask"][slot]
+    _, _, _, _, info = env.step(slot)
+    assert info["invalid_action"] and not env.unwrapped.state.z[0, slot]

@@ -358,3 +358,64 @@ def test_reset_dict_copies_and_pickles():
         assert list(d) == list(obs) and np.array_equal(d["vehicle_10"], obs["vehicle_10"])
         assert "vehicle_10" in d and len(d) == 5
     assert obs.get("vehicle_99") is None
+
+
+# Partial connectivity (rho < 1): only connected vehicles are agents -------------------------
+@pytest.mark.parametrize("observation", ["local", "global"])
+def test_parallel_api_test_partial_connectivity(observation):
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        warnings.filterwarnings("ignore", "No agents present but not all possible_agents")
+        parallel_api_test(_ProbeTolerant(observation=observation, rho=0.5), num_cycles=1000)
+
+
+def test_only_connected_vehicles_are_agents_and_unconnected_follow_the_siren():
+    from dqjl_marl.core.emv import siren_instructions
+
+    env = dqjl_v0.parallel_env(rho=0.5, complete_emv=False)
+    seen_unconnected = 0
+    for seed in range(25):
+        env.reset(seed=seed)
+        s = env._state
+        conn = s.connected[0]
+        assert env.agents == [f"vehicle_{i}" for i in np.flatnonzero(conn)]
+        seen_unconnected += int(s.unconnected[0].sum())
+        while env.agents:  # every agent asks to yield at every step
+            pre = env._state
+            expect = siren_instructions(pre, env.params)[0] & pre.unconnected[0]
+            _, _, _, _, infos = env.step(dict.fromkeys(env.agents, 1))
+            post = env._state
+            assert not any(f"vehicle_{i}" in env.agents for i in np.flatnonzero(~conn))
+            assert all(conn[int(a.split("_")[1])] for a in infos)
+            if post.t[0] == pre.t[0] + 1:  # (not run on past the last agent)
+                np.testing.assert_array_equal((post.z[0] & ~pre.z[0]) & ~conn, expect)
+        final = env._final
+        assert env.episode_metrics["length"] == int(final.t[0])
+        assert (final.instructed_at[0][conn] == 0).all()  # every agent yielded at once
+    assert seen_unconnected > 0
+
+
+def test_episode_outlives_its_agents_and_no_connected_vehicle():
+    scen = {**SCENARIO, "connected": [False, False, True, False, False]}  # only x = 149
+    env = dqjl_v0.parallel_env(complete_emv=False)
+    obs, infos = env.reset(seed=0, options={"scenario": scen})
+    assert env.agents == ["vehicle_0"] and list(obs) == ["vehicle_0"]
+    assert "vehicle_1" in obs  # TorchRL's lookup of non-agents still works
+    while env.agents:
+        env.step({"vehicle_0": 0})
+    # vehicle_0 departed; the rest of the episode was run on to its end for the metrics.
+    assert env._final.done[0] and env.episode_metrics is not None
+    assert env._final.t[0] > 5 and env.episode_metrics["clear_time"] > 0
+    with pytest.raises(RuntimeError, match="after the episode ended"):
+        env.step({})
+    # Nobody connected: reset returns empty dicts and the episode is already over.
+    obs, infos = env.reset(seed=0, options={"scenario": {**SCENARIO, "connected": [False] * 5}})
+    assert env.agents == [] and list(obs) == [] and list(infos) == []
+    m = env.episode_metrics
+    assert m is not None and m["n_instructed"] > 0  # they yielded by the siren rule
+    same_rho0 = dqjl_v0.parallel_env(complete_emv=False, rho=0.0)
+    same_rho0.reset(seed=0, options={"scenario": SCENARIO})
+    assert same(same_rho0.episode_metrics, m)
+    limited = dqjl_v0.parallel_env(complete_emv=False, max_cycles=7)
+    limited.reset(seed=0, options={"scenario": {**SCENARIO, "connected": [False] * 5}})
+    assert limited.episode_metrics["length"] == 7 and limited.episode_metrics["truncated"]

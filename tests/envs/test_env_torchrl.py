@@ -81,3 +81,31 @@ def test_gym_wrapper_rollout():
     td = env.rollout(50)
     assert td["observation"].shape[-2:] == (20, 6)
     assert td["next", "reward"].shape[-1] == 1
+
+
+def test_partial_connectivity_through_torchrl():
+    """rho < 1: PettingZooWrapper sees only connected vehicles as live agents, and the native
+    batched env's mask never offers an unconnected vehicle."""
+    from dqjl_marl import core
+    from dqjl_marl.envs.torchrl_env import DQJLTorchEnv
+
+    env = wrap(complete_emv=False, rho=0.5)
+    env.set_seed(0)
+    check_env_specs(env, seed=0)
+    scen = {**SCENARIO, "connected": [True, False, True, False, True]}
+    td = env.reset(options={"scenario": scen})
+    conn = env._env._state.connected[0]
+    assert td["vehicle", "mask"].numpy().tolist() == conn.tolist()
+    env.rollout(300, break_when_any_done=True)
+
+    tenv = DQJLTorchEnv(core.make_params("paper", rho=0.5), batch_size=16, seed=0)
+    td = tenv.reset()
+    for _ in range(30):
+        s = tenv.state
+        mask = td["action_mask"].numpy()
+        assert not (mask[:, :-1] & s.unconnected).any()
+        # the first valid slot where there is one (else nobody)
+        td["action"] = torch.from_numpy(np.argmax(mask, axis=1))
+        td = tenv.step(td)["next"]
+        if td["done"].any():
+            break

@@ -36,3 +36,4 @@ emv_decel: 4.5            # EMV IDM b [m/s^2]
 emv_min_gap: 2.0          # EMV IDM s0 [m]
 emv_headway: 1.0          # EMV IDM T [s]
 siren_range: 25.0         # R_s [m]: siren instructs vehicles whose rear is within this of the EMV
+rho: 1.0                  # connectivity penetration rate in [0, 1] (the paper: 1, all connected)
