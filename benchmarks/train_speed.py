@@ -10,7 +10,13 @@ Measures, on this machine:
    run: the fast run is trained in chunks of ``--fast-chunk`` episodes and evaluated after each
    (evaluation time excluded); the ratio paper wall / fast wall is reported;
 3. decision latency of the trained policy for one state (target < 1 ms);
-4. peak memory (``resource.getrusage``).
+4. peak memory (``resource.getrusage``);
+5. ``--learners``: for every learner (the centralized recipes and the decentralized ones), a
+   short run of ``--learner-episodes`` episodes on one thread: collection frames per second
+   (env steps / time spent collecting: policy, env step, storage, resets) and gradient updates
+   per second (updates / time spent updating), from the run's ``summary.json``.
+   ``python benchmarks/train_speed.py --learners paper_ddqn,fast_ddqn,marl_iql,marl_vdn,
+   marl_qmix,marl_mappo,marl_ippo --learner-episodes 200`` (skips 1-4).
 
 Smoke run: ``python benchmarks/train_speed.py --episodes 30 --variants ddqn --fast-chunk 20
 --fast-max-episodes 40 --eval-episodes 20``. Full: ``python benchmarks/train_speed.py``.
@@ -41,6 +47,34 @@ def _train(recipe: str, variant: str, out: Path, overrides: dict) -> dict:
     return {"run": str(run), **summary}
 
 
+def learner_speed(recipes: list[str], episodes: int, seed: int, work: Path) -> dict:
+    """Collection frames/s and updates/s of each recipe over a short run (one thread)."""
+    from dqjl_marl.train import central_dqn, marl
+    from dqjl_marl.train.config import load_config
+    from dqjl_marl.train.marl_config import MarlConfig
+
+    out = {}
+    for recipe in recipes:
+        cfg = load_config(recipe, {"progress": False, "eval_episodes": 0, "seed": seed,
+                                       "episodes": episodes, "threads": 1,
+                                       "out_dir": str(work)})
+        trainer = marl if isinstance(cfg, MarlConfig) else central_dqn
+        s = trainer.train(cfg, work / recipe)["summary"]
+        out[recipe] = {
+            "episodes": s["episodes"], "env_steps": s["env_steps"], "updates": s["updates"],
+            "wall_s": s["wall_s"],
+            "collect_frames_per_s": s["env_steps"] / max(s["collect_s"], 1e-9),
+            "updates_per_s": s["updates"] / max(s["update_s"], 1e-9) if s["updates"] else 0.0,
+            "wall_s_per_100_episodes": 100 * s["wall_s"] / max(s["episodes"], 1),
+        }
+        r = out[recipe]
+        print(f"{recipe}: {r['collect_frames_per_s']:.0f} frames/s collecting, "
+              f"{r['updates_per_s']:.0f} updates/s, {r['wall_s_per_100_episodes']:.1f} s "
+              f"per 100 episodes ({s['env_steps']} env steps, {s['updates']} updates)",
+              flush=True)
+    return out
+
+
 def _score(run: str, n: int) -> float:
     from dqjl_marl.train.evaluate import evaluate_policies
     from dqjl_marl.train.policy import QPolicy, load_model
@@ -61,7 +95,21 @@ def main(argv: list[str] | None = None) -> dict:
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--out", type=Path, default=None, help="write the results as JSON here")
     ap.add_argument("--keep", action="store_true", help="keep the temporary run folders")
+    ap.add_argument("--learners", default=None,
+                    help="comma-separated recipes: measure frames/s and updates/s only")
+    ap.add_argument("--learner-episodes", type=int, default=200)
     args = ap.parse_args(argv)
+    if args.learners:
+        work = Path(tempfile.mkdtemp(prefix="dqjl-learner-speed-"))
+        res = {"learners": learner_speed(args.learners.split(","), args.learner_episodes,
+                                         args.seed, work)}
+        res["peak_rss_mib"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+        if not args.keep:
+            shutil.rmtree(work, ignore_errors=True)
+        print(json.dumps(res, indent=2))
+        if args.out is not None:
+            args.out.write_text(json.dumps(res, indent=2))
+        return res
 
     from dqjl_marl import core
     from dqjl_marl.train.central_dqn import resume
