@@ -46,6 +46,13 @@ def sensitivity(
     summary_only: bool = typer.Option(
         False, "--summary-only", help="Only rebuild the summary and figures from episodes.csv."
     ),
+    executor: str = typer.Option(
+        "process", "--executor", help="process (local SUMO worker pool) or ray (episodes as Ray"
+        " tasks)"
+    ),
+    ray_address: str | None = typer.Option(
+        None, "--ray-address", help="Ray cluster address (default: start a local Ray instance)"
+    ),
 ) -> None:
     """Run the SUMO sensitivity study of a suite; resumable, fault tolerant."""
     from dqjl_marl.experiments.sensitivity import StudySpec, run_study, summarize
@@ -66,5 +73,11 @@ def sensitivity(
         spec = StudySpec(suite=suite, systems=names, policy=policy,
                          backend="traci" if traci else "libsumo", indices=indices,
                          pullover=pullover)
-        run_study(spec, out, workers=workers, timeout_s=timeout_s)
+        from dqjl_marl.experiments.executor import make_executor
+
+        ex = make_executor(executor, workers=workers, address=ray_address)
+        try:
+            run_study(spec, out, workers=workers, timeout_s=timeout_s, executor=ex)
+        finally:
+            ex.close()
     typer.echo(f"results in {out} (episodes.csv, summary.md, sensitivity.png, heatmap.png)")

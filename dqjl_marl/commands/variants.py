@@ -23,6 +23,12 @@ def variants_command(
         False, "--summarize-only", help="train nothing: redraw the figure and table from the "
         "finished runs in --out"
     ),
+    executor: str = typer.Option(
+        "process", "--executor", help="process (local pool, default) or ray (one Ray task per run)"
+    ),
+    ray_address: str = typer.Option(
+        None, "--ray-address", help="Ray cluster address (default: start a local Ray instance)"
+    ),
 ) -> None:
     """Train dqn, ddqn, dueling and d3qn with several seeds; figure + table of final scores."""
     with user_errors():
@@ -44,18 +50,22 @@ def variants_command(
                 raise ValueError(f"--out {out} does not exist; nothing to summarize")
             summary = summarize_comparison(out, recipe, names or list(VARIANTS), seed_list)
         else:
+            from dqjl_marl.experiments.executor import make_executor
             from dqjl_marl.train.central_dqn import TrainingInterrupted
 
+            ex = make_executor(executor, workers=workers, address=ray_address)
             try:
                 summary = run_comparison(recipe, seed_list, out, episodes=episodes,
                                          workers=workers, variants=names,
-                                         extra=parse_overrides(overrides or []))
+                                         extra=parse_overrides(overrides or []), executor=ex)
             except TrainingInterrupted as exc:
                 typer.secho(
                     f"interrupted: {exc.run_dir} checkpointed; run the same command to continue",
                     err=True, fg=typer.colors.YELLOW,
                 )
                 raise typer.Exit(code=130) from None
+            finally:
+                ex.close()
         typer.echo(summary["table"])
         typer.echo(f"figure: {out / 'comparison.png'}")
 

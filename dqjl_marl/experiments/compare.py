@@ -49,14 +49,19 @@ def compare(
     if len(run_dirs) < 1:
         raise ConfigError("compare needs at least one evaluation folder (--runs DIR ...)")
     runs = [load_run(p) for p in run_dirs]
-    keys = {(r["meta"]["suite"], r["meta"]["preset"]) for r in runs}
+    keys = {
+        (r["meta"]["suite"], r["meta"]["preset"], json.dumps(r["meta"].get("overrides")))
+        for r in runs
+    }
     if len(keys) > 1:
         listing = ", ".join(
-            f"{r['path']} ({r['meta']['suite']}, preset {r['meta']['preset']})" for r in runs
+            f"{r['path']} ({r['meta']['suite']}, preset {r['meta']['preset']}, overrides"
+            f" {r['meta'].get('overrides')})"
+            for r in runs
         )
         raise ConfigError(
-            f"cannot compare evaluations of different suites/presets: {listing}; compare needs"
-            " folders of one suite and preset"
+            f"cannot compare evaluations of different suites/presets/overrides: {listing};"
+            " compare needs folders of one suite, preset and scenario overrides"
         )
     suite_name = runs[0]["meta"]["suite"]
     suite = load_suite(runs[0]["meta"].get("suite_ref", suite_name))
@@ -157,7 +162,7 @@ def time_space_runs(runs, labels, suite, index: int):
     out = []
     for lab, r in zip(labels, runs, strict=True):
         meta = r["meta"]
-        params = make_params(meta["preset"])
+        params = make_params(meta["preset"], **(meta.get("overrides") or {}))
         state = suite.build([index], params=params)
         policy = build_policy(meta["policy_spec"], meta.get("shield"))
         start = (index // meta["shard_size"]) * meta["shard_size"]

@@ -2,7 +2,7 @@
 
 Layout of an evaluation folder ``OUT``::
 
-    meta.json        policy spec, suite, preset, shield, shard size (a rerun must match)
+    meta.json        policy spec, suite, preset, overrides, shield, shard size (a rerun must match)
     episodes.csv     one row per finished scenario, appended shard by shard (whole rows)
     summary.json     per cell and overall: mean, 95% CI half-width, n of every metric,
                      and the paired EMV passing time reduction against ``siren``
@@ -10,7 +10,8 @@ Layout of an evaluation folder ``OUT``::
     cells.csv        the per-cell summary as CSV
 
 Shards are fixed ranges of the suite's scenario indices (``shard_size``), each run in a worker
-process (``spawn``-safe: workers receive only strings and integers). After each finished shard
+process (``spawn``-safe: workers receive only strings, integers and the
+scenario overrides dict). After each finished shard
 its rows are appended to ``episodes.csv`` in one write and flushed, so an interrupted evaluation
 resumes with the shards still missing; a torn last line (a crash inside the write) is dropped on
 resume. The policy of shard ``j`` is reset with ``seed + first index of the shard``, so results
@@ -25,7 +26,6 @@ import json
 import math
 import os
 from collections.abc import Callable, Iterable
-from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -34,6 +34,7 @@ import numpy as np
 
 from dqjl_marl.config import ConfigError, parse_value
 from dqjl_marl.core import METRICS, make_params, mean_ci, paired_reduction
+from dqjl_marl.experiments.executor import Executor, ProcessExecutor, make_executor
 from dqjl_marl.experiments.suites import Suite, load_suite
 
 ID_COLUMNS = ("index", "cell", "seed", "cell_n", "cell_spacing", "cell_v_b", "policy")
@@ -110,12 +111,15 @@ def run_shard(
     shield: str | None,
     indices: list[int],
     seed: int,
+    overrides: dict[str, Any] | None = None,
 ) -> list[dict[str, Any]]:
-    """Evaluate the scenarios ``indices`` of a suite; one dict per episode (worker entry)."""
+    """Evaluate the scenarios ``indices`` of a suite; one dict per episode (worker entry).
+
+    ``overrides``: scenario parameters set on top of the preset (``{"rho": 0.5}``)."""
     from dqjl_marl.policies import rollout
 
     suite = load_suite(suite_ref)
-    params = make_params(preset) if preset else suite.params()
+    params = make_params(preset or suite.preset, **(overrides or {}))
     items = suite.items()
     state = suite.build(indices, params=params)
     policy = build_policy(spec, shield)
@@ -219,7 +223,17 @@ class EvalResult:
     computed_shards: int
 
 
-def _meta(suite: Suite, suite_ref: str, spec: str, shield, preset, shard_size, seed) -> dict:
+def normalize_overrides(overrides: dict[str, Any] | None) -> dict[str, Any] | None:
+    """Scenario overrides as stored in ``meta.json`` (keys sorted, JSON values; ``None`` when
+    empty, as in evaluations from before overrides existed)."""
+    if not overrides:
+        return None
+    return json.loads(json.dumps(dict(sorted(overrides.items()))))
+
+
+def _meta(
+    suite: Suite, suite_ref: str, spec: str, shield, preset, shard_size, seed, overrides=None
+) -> dict:
     return {
         "suite": suite.name,
         "suite_ref": suite_ref,
@@ -230,6 +244,7 @@ def _meta(suite: Suite, suite_ref: str, spec: str, shield, preset, shard_size, s
         "preset": preset or suite.preset,
         "shard_size": shard_size,
         "seed": seed,
+        "overrides": normalize_overrides(overrides),
     }
 
 
@@ -240,12 +255,14 @@ def evaluate(
     workers: int | None = None,
     shield: str | None = None,
     preset: str | None = None,
+    overrides: dict[str, Any] | None = None,
     shard_size: int = 30,
     seed: int = 0,
     indices: list[int] | None = None,
     progress: bool = True,
     baseline: str | Path | None = None,
     shard_runner: Callable[..., list[dict[str, Any]]] | None = None,
+    executor: Executor | str | None = None,
 ) -> EvalResult:
     """Evaluate ``spec`` on a suite (see the module docstring for the outputs).
 
@@ -256,6 +273,9 @@ def evaluate(
         workers: processes (default ``os.cpu_count()``); 1 runs in this process.
         shield: shield spec or None.
         preset: run the suite's scenarios under another preset (``realistic``).
+        overrides: scenario parameters set on top of the suite's preset (or ``preset``), e.g.
+            ``{"rho": 0.5}``; recorded in ``meta.json`` (a resume must match) and in the
+            default output folder name, and used for the ``siren`` baseline too.
         shard_size: scenarios per shard (the unit of parallel work and of resuming).
         seed: base seed of the policy's own randomness.
         indices: evaluate only these scenario indices (default: the whole suite).
@@ -263,10 +283,12 @@ def evaluate(
         baseline: an evaluation folder of ``siren`` on the same suite for the reduction; default:
             ``siren`` is run here (a cheap rule) on the evaluated scenarios.
         shard_runner: replaces :func:`run_shard` (tests count calls with it; in-process only).
+        executor: runs the shards: ``process`` (default, a pool of ``workers`` processes) or
+            ``ray``, or an :class:`~dqjl_marl.experiments.executor.Executor`; same results.
     """
     suite = load_suite(suite_ref)
-    if preset:
-        make_params(preset)
+    overrides = normalize_overrides(overrides)
+    make_params(preset or suite.preset, **(overrides or {}))  # fail early on a bad override
     build_policy(spec, shield)  # fail early on an unknown policy or bad options
     if shard_size < 1:
         raise ConfigError(f"shard_size = {shard_size} is invalid; valid: >= 1")
@@ -275,9 +297,12 @@ def evaluate(
         raise ConfigError(f"workers = {workers} is invalid; valid: >= 1")
     label = policy_label(spec, shield)
     safe_label = "".join(ch if ch.isalnum() or ch in "-_.+=" else "_" for ch in label)
+    if overrides:  # a separate default folder per setting (e.g. siren__rho=0.5)
+        tag = ",".join(f"{k}={v}" for k, v in overrides.items())
+        safe_label += "__" + "".join(ch if ch.isalnum() or ch in "-_.+=" else "_" for ch in tag)
     out = Path(out) if out else Path("runs") / "eval" / suite.name / safe_label
     out.mkdir(parents=True, exist_ok=True)
-    meta = _meta(suite, str(suite_ref), spec, shield, preset, shard_size, seed)
+    meta = _meta(suite, str(suite_ref), spec, shield, preset, shard_size, seed, overrides)
     meta_path = out / "meta.json"
     if meta_path.is_file():
         old = json.loads(meta_path.read_text())
@@ -325,35 +350,32 @@ def evaluate(
 
         bar = tqdm(total=sum(len(s) for s in shards), desc=f"{label} on {suite.name}", unit="ep")
     runner = shard_runner or run_shard
-    args = [(str(suite_ref), preset, spec, shield, sh, seed + sh[0]) for sh in shards]
+    args = [(str(suite_ref), preset, spec, shield, sh, seed + sh[0], overrides) for sh in shards]
+    if shard_runner is not None:
+        ex: Executor = ProcessExecutor(1)  # in-process: the test hook is not picklable
+    else:
+        ex = make_executor(executor, workers=workers)
     try:
-        if workers == 1 or len(shards) <= 1 or shard_runner is not None:
-            for a in args:
-                append(runner(*a))
-                if bar is not None:
-                    bar.update(len(a[4]))
-        else:
-            import multiprocessing as mp
-
-            ctx = mp.get_context("spawn")
-            with ProcessPoolExecutor(max_workers=min(workers, len(shards)), mp_context=ctx) as ex:
-                futs = {ex.submit(run_shard, *a): a for a in args}
-                for f in as_completed(futs):
-                    append(f.result())
-                    if bar is not None:
-                        bar.update(len(futs[f][4]))
+        for j, res in ex.map(runner, args):
+            append(res)
+            if bar is not None:
+                bar.update(len(args[j][4]))
     finally:
         if bar is not None:
             bar.close()
+        if not isinstance(executor, Executor):
+            ex.close()  # an executor made here (a caller's own is left open)
 
     rows = sorted((by_index[i] for i in wanted if i in by_index), key=lambda r: r["index"])
-    base = _baseline(suite, suite_ref, preset, rows, baseline, label)
+    base = _baseline(suite, suite_ref, preset, rows, baseline, label, overrides)
     summary = summarize(rows, suite, base, meta)
     write_summary(out, summary)
     return EvalResult(out, rows, summary, len(shards))
 
 
-def _baseline(suite, suite_ref, preset, rows, baseline, label) -> dict[int, float] | None:
+def _baseline(
+    suite, suite_ref, preset, rows, baseline, label, overrides=None
+) -> dict[int, float] | None:
     """Siren EMV passing times by scenario index (None if this *is* siren)."""
     if label == "siren":
         return {r["index"]: r["emv_passing_time"] for r in rows}
@@ -364,11 +386,16 @@ def _baseline(suite, suite_ref, preset, rows, baseline, label) -> dict[int, floa
             raise ConfigError(
                 f"baseline {baseline} is on suite {meta.get('suite')!r}, not {suite.name!r}"
             )
+        if meta.get("overrides") != normalize_overrides(overrides):
+            raise ConfigError(
+                f"baseline {baseline} has scenario overrides {meta.get('overrides')!r}, this"
+                f" evaluation {normalize_overrides(overrides)!r}; they must match"
+            )
         return {r["index"]: r["emv_passing_time"] for r in b}
     idx = [r["index"] for r in rows]
     if not idx:
         return None
-    res = run_shard(str(suite_ref), preset, "siren", None, idx, 0)
+    res = run_shard(str(suite_ref), preset, "siren", None, idx, 0, overrides)
     return {r["index"]: r["emv_passing_time"] for r in res}
 
 
@@ -432,7 +459,8 @@ def write_summary(out: Path, summary: dict[str, Any]) -> None:
     meta = summary["meta"]
     _atomic_write(out / "summary.json", json.dumps(summary, indent=2, default=float))
     lines = [
-        f"# {meta['policy']} on {meta['suite']} ({meta['preset']})",
+        f"# {meta['policy']} on {meta['suite']} ({meta['preset']}"
+        + "".join(f", {k}={v}" for k, v in (meta.get("overrides") or {}).items()) + ")",
         "",
         "Means with 95% confidence half-widths over scenarios.",
         "",

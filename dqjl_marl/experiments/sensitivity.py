@@ -83,11 +83,11 @@ class _Task:
 # --------------------------------------------------------------------------------------------
 
 
-def _worker_main(conn: Any, spec: dict[str, Any], faults: dict[str, str]) -> None:
-    """Run tasks sent over ``conn`` until it sends ``None``."""
-    if faults.get("startup") == "kill":  # test hook: a worker that dies before it is ready
-        os._exit(3)
-    try:
+class _EpisodeRunner:
+    """One worker's state (suite, policy, SUMO config) and one-episode entry point; shared by the
+    process pool's workers and the Ray tasks (one cached runner per worker process)."""
+
+    def __init__(self, spec: dict[str, Any]) -> None:
         os.environ.setdefault("OMP_NUM_THREADS", "1")
         with contextlib.suppress(Exception):
             import torch
@@ -95,17 +95,55 @@ def _worker_main(conn: Any, spec: dict[str, Any], faults: dict[str, str]) -> Non
             torch.set_num_threads(1)
         from dqjl_marl.experiments.suites import load_suite
         from dqjl_marl.sumo import harness
-        from dqjl_marl.sumo.systems import make_system, resolve_policy
+        from dqjl_marl.sumo.systems import resolve_policy
 
-        suite = load_suite(spec["suite"])
-        params = suite.params()
-        items = suite.items()
+        self.suite = load_suite(spec["suite"])
+        self.params = self.suite.params()
+        self.items = self.suite.items()
         needs_policy = "rl_closed_loop" in spec["systems"] or (
             "rl_replay" in spec["systems"] and not spec.get("replay_precomputed"))
-        policy = resolve_policy(spec["policy"]) if needs_policy else None
+        self.policy = resolve_policy(spec["policy"]) if needs_policy else None
         if "torch" in sys.modules:  # loading a trained run may have set more threads
             sys.modules["torch"].set_num_threads(1)
-        cfg = harness.SumoConfig(backend=spec["backend"], pullover=spec["pullover"])
+        self.cfg = harness.SumoConfig(backend=spec["backend"], pullover=spec["pullover"])
+
+    def run(self, index: int, system: str, attempt: int, extra: dict | None) -> dict[str, Any]:
+        """The CSV row of one finished episode (raises on failure)."""
+        from dqjl_marl.sumo import harness
+        from dqjl_marl.sumo.systems import make_system
+
+        state = self.suite.build([index], params=self.params)
+        if system == "rl_replay" and extra:
+            ctrl = make_system(system, t_star=np.array(extra["t_star"]))
+            ctrl.mdp_metrics = extra["mdp"]
+        else:
+            ctrl = make_system(system, self.policy)
+        res = harness.run_episode(state, self.params, ctrl, self.cfg)
+        it = self.items[index]
+        row: dict[str, Any] = {c: it[c] for c in KEY_COLS if c != "system"}
+        row.update(system=system, **{c: res.metrics[c] for c in METRIC_COLS})
+        mdp = getattr(ctrl, "mdp_metrics", {})
+        real = state.real[0]
+        row.update(
+            status="ok", attempts=attempt, error="",
+            mdp_emv_passing_time=mdp.get("emv_passing_time", ""),
+            mdp_clear_time=mdp.get("clear_time", ""),
+            t_star=" ".join(str(int(v)) for v in res.instructed_at[real]),
+            wall_s=round(res.wall_s, 5), sumo_version=res.info["sumo_version"],
+            backend=res.info["backend"], sumo_seed=res.info["sumo_seed"],
+            episode_key=res.info["episode_key"],
+        )
+        return row
+
+
+def _worker_main(conn: Any, spec: dict[str, Any], faults: dict[str, str]) -> None:
+    """Run tasks sent over ``conn`` until it sends ``None``."""
+    if faults.get("startup") == "kill":  # test hook: a worker that dies before it is ready
+        os._exit(3)
+    try:
+        from dqjl_marl.sumo import harness
+
+        runner = _EpisodeRunner(spec)
         conn.send(("ready", os.getpid()))
     except Exception:
         conn.send(("init_error", traceback.format_exc()))
@@ -124,33 +162,32 @@ def _worker_main(conn: Any, spec: dict[str, Any], faults: dict[str, str]) -> Non
                 os.kill(os.getpid(), 9)
             if fault == "hang":
                 time.sleep(1e6)
-            state = suite.build([index], params=params)
-            if system == "rl_replay" and extra:
-                ctrl = make_system(system, t_star=np.array(extra["t_star"]))
-                ctrl.mdp_metrics = extra["mdp"]
-            else:
-                ctrl = make_system(system, policy)
-            res = harness.run_episode(state, params, ctrl, cfg)
-            it = items[index]
-            row: dict[str, Any] = {c: it[c] for c in KEY_COLS if c != "system"}
-            row.update(system=system, **{c: res.metrics[c] for c in METRIC_COLS})
-            mdp = getattr(ctrl, "mdp_metrics", {})
-            real = state.real[0]
-            row.update(
-                status="ok", attempts=attempt, error="",
-                mdp_emv_passing_time=mdp.get("emv_passing_time", ""),
-                mdp_clear_time=mdp.get("clear_time", ""),
-                t_star=" ".join(str(int(v)) for v in res.instructed_at[real]),
-                wall_s=round(res.wall_s, 5), sumo_version=res.info["sumo_version"],
-                backend=res.info["backend"], sumo_seed=res.info["sumo_seed"],
-                episode_key=res.info["episode_key"],
-            )
-            conn.send(("ok", row))
+            conn.send(("ok", runner.run(index, system, attempt, extra)))
         except Exception as exc:
             conn.send(("error", f"{type(exc).__name__}: {exc}"))
             # A SUMO that raised may be in a bad state: start afresh next time.
             with contextlib.suppress(Exception):
                 harness.close_sessions()
+
+
+_RUNNERS: dict[str, _EpisodeRunner] = {}
+
+
+def run_episode_task(spec: dict[str, Any], index: int, system: str, attempt: int,
+                     extra: dict | None) -> dict[str, Any]:
+    """One SUMO episode as an executor unit (a Ray task): the worker process keeps one runner
+    (and its SUMO session) per study spec. Returns the row, or ``{"status": "error", ...}``."""
+    key = json.dumps(spec, sort_keys=True)
+    try:
+        if key not in _RUNNERS:
+            _RUNNERS[key] = _EpisodeRunner(spec)
+        return _RUNNERS[key].run(index, system, attempt, extra)
+    except Exception as exc:
+        from dqjl_marl.sumo import harness
+
+        with contextlib.suppress(Exception):
+            harness.close_sessions()
+        return {"status": "error", "error": f"{type(exc).__name__}: {exc}"}
 
 
 class _Worker:
@@ -253,6 +290,7 @@ def run_study(
     faults: dict[str, str] | None = None,
     progress: bool = True,
     summarize_after: bool = True,
+    executor: Any = None,
 ) -> Path:
     """Run (or resume) ``spec`` into ``out``; returns the path of ``episodes.csv``.
 
@@ -266,6 +304,11 @@ def run_study(
             attempt of that episode (``{"startup": "kill"}``: every worker dies at start).
         progress: show a tqdm bar.
         summarize_after: write the summary, figures and MDP comparison at the end.
+        executor: ``None``/``process``: this module's own pool of ``workers`` SUMO processes
+            (timeouts kill the worker); ``ray`` (or a
+            :class:`~dqjl_marl.experiments.executor.RayExecutor`): every episode is a Ray task
+            (a task past ``timeout_s`` is cancelled). Same rows either way (SUMO is seeded per
+            episode); the ``faults`` hook applies to the process pool only.
     """
     from dqjl_marl.experiments.suites import load_suite
     from dqjl_marl.sumo.network import NetSpec, build_network
@@ -308,10 +351,16 @@ def run_study(
         # The paper's T*: one batched MDP rollout of the policy over the scenarios to replay.
         replay = replay_indicators(spec.suite, spec.policy,
                                    sorted({t.index for t in queue if t.system == "rl_replay"}))
-    writer = _Appender(csv_path)
-    ctx = mp.get_context("spawn")
     wspec = {"suite": spec.suite, "systems": list(spec.systems), "policy": spec.policy,
              "backend": spec.backend, "replay_precomputed": True, "pullover": spec.pullover}
+    if executor is not None and getattr(executor, "name", executor) != "process":
+        _run_with_executor(executor, wspec, queue, replay, csv_path, suite.items(), workers,
+                           timeout_s, retries, bar)
+        if summarize_after:
+            summarize(out)
+        return csv_path
+    writer = _Appender(csv_path)
+    ctx = mp.get_context("spawn")
     pool: list[_Worker] = []
     items = suite.items()
 
@@ -388,6 +437,47 @@ def run_study(
     if summarize_after:
         summarize(out)
     return csv_path
+
+
+def _run_with_executor(executor: Any, wspec: dict[str, Any], queue: deque, replay: dict,
+                       csv_path: Path, items: list[dict], workers: int, timeout_s: float,
+                       retries: int, bar: Any) -> None:
+    """Run the queued episodes as executor units (Ray tasks), in rounds: the failures of one
+    round (an exception, a crashed worker, a timeout) are retried in the next, ``retries``
+    times, then recorded with ``status = failed``."""
+    from dqjl_marl.experiments.executor import TaskError, make_executor
+
+    ex = make_executor(executor, workers=workers)
+    writer = _Appender(csv_path)
+    tasks = list(queue)
+    try:
+        while tasks:
+            args = [(wspec, t.index, t.system, t.attempt,
+                     replay.get(t.index) if t.system == "rl_replay" else None) for t in tasks]
+            again: list[_Task] = []
+            for j, res in ex.map(run_episode_task, args, errors="return", timeout_s=timeout_s):
+                task = tasks[j]
+                if isinstance(res, TaskError) or res.get("status") != "ok":
+                    why = res.message if isinstance(res, TaskError) else res["error"]
+                    task.errors.append(why)
+                    if task.attempt <= retries:
+                        again.append(_Task(task.index, task.system, task.attempt + 1,
+                                           task.errors))
+                        continue
+                    it = items[task.index]
+                    res = {c: it[c] for c in KEY_COLS if c != "system"}
+                    res.update(system=task.system, status="failed", attempts=task.attempt,
+                               error=" | ".join(task.errors)[:500], emv_passing_time="nan")
+                writer.write(res)
+                if bar is not None:
+                    bar.update(1)
+            tasks = again
+    finally:
+        writer.close()
+        if bar is not None:
+            bar.close()
+        if ex is not executor:
+            ex.close()
 
 
 def _check_startup(w: _Worker, deaths: int, limit: int = 3) -> int:

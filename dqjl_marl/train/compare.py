@@ -9,18 +9,19 @@ ones resumed, so re-running the command finishes the job.
 
 from __future__ import annotations
 
-import concurrent.futures as cf
 import datetime as _dt
 import json
 import math
-import multiprocessing as mp
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from dqjl_marl import core
 from dqjl_marl.train.variants import VARIANTS
+
+if TYPE_CHECKING:
+    from dqjl_marl.experiments.executor import Executor
 
 
 def job_config(recipe: str, variant: str, seed: int, episodes: int | None,
@@ -44,7 +45,7 @@ def run_job(recipe: str, variant: str, seed: int, episodes: int | None, out: str
     )
 
     cfg = job_config(recipe, variant, seed, episodes, extra)
-    params = scenario_params(cfg.scenario)
+    params = scenario_params(cfg.scenario, cfg.env_overrides)
     run_dir = Path(out) / f"{params.name}__{variant}__s{seed}"
     if is_complete(run_dir):
         summary = json.loads((run_dir / "summary.json").read_text())
@@ -62,9 +63,18 @@ def run_job(recipe: str, variant: str, seed: int, episodes: int | None, out: str
 def run_comparison(
     recipe: str, seeds: list[int], out: Path, episodes: int | None = None, workers: int = 1,
     variants: list[str] | None = None, extra: dict[str, Any] | None = None,
+    executor: Executor | str | None = None,
 ) -> dict[str, Any]:
-    """Train every (variant, seed), then write the figure and tables; returns the table rows."""
+    """Train every (variant, seed), then write the figure and tables; returns the table rows.
+
+    ``executor`` runs the jobs: ``process`` (default: ``workers`` spawned processes, 1 = inline)
+    or ``ray`` (one Ray task per run; ``out`` must be on a filesystem the workers share), or an
+    :class:`~dqjl_marl.experiments.executor.Executor`. Each run is seeded by its own config, so
+    the runs are the same whichever executor trains them.
+    """
     from tqdm import tqdm
+
+    from dqjl_marl.experiments.executor import make_executor
 
     variants = variants or list(VARIANTS)
     for v in variants:
@@ -76,18 +86,14 @@ def run_comparison(
         job_config(recipe, v, seeds[0], episodes, extra)
     jobs = [(recipe, v, s, episodes, str(out), extra) for s in seeds for v in variants]
     bar = tqdm(total=len(jobs), desc=f"variants ({recipe})", unit="run")
-    if workers <= 1:
-        for j in jobs:
-            run_job(*j)
+    ex = make_executor(executor, workers=max(1, workers))
+    try:
+        for _ in ex.map(run_job, jobs):
             bar.update()
-    else:
-        ctx = mp.get_context("spawn")
-        with cf.ProcessPoolExecutor(max_workers=workers, mp_context=ctx) as pool:
-            futs = [pool.submit(run_job, *j) for j in jobs]
-            for f in cf.as_completed(futs):
-                f.result()
-                bar.update()
-    bar.close()
+    finally:
+        bar.close()
+        if ex is not executor:
+            ex.close()
     return summarize_comparison(out, recipe, variants, seeds)
 
 
