@@ -1,4 +1,5 @@
-"""``dqjl train``: train the centralized DQN family (SPEC 10) from a recipe, or resume a run."""
+"""``dqjl train``: train the centralized DQN family (SPEC 10) or a multi-agent learner
+(``configs/train/marl_*.yaml``: a recipe with a ``learner`` key) from a recipe, or resume a run."""
 
 from __future__ import annotations
 
@@ -24,22 +25,30 @@ def train_command(
         None, "--run-dir", help="write into this folder instead of runs/<scenario>__<variant>__..."
     ),
 ) -> None:
-    """Train a DQN-family controller; writes a run folder (config, metrics, checkpoints, eval)."""
+    """Train a DQN-family controller or a multi-agent learner (IQL, VDN, QMIX, MAPPO, IPPO);
+    writes a run folder (config, metrics, checkpoints, eval)."""
     with user_errors():
-        from dqjl_marl.config import ConfigError, parse_overrides
-        from dqjl_marl.train.central_dqn import TrainingInterrupted, train
-        from dqjl_marl.train.central_dqn import resume as resume_run
+        from dqjl_marl.config import ConfigError, parse_overrides, read_yaml
+        from dqjl_marl.train import central_dqn, marl
+        from dqjl_marl.train.central_dqn import TrainingInterrupted
         from dqjl_marl.train.checkpoint import CheckpointError
         from dqjl_marl.train.config import load_config
+        from dqjl_marl.train.marl_config import MarlConfig, is_marl_mapping
 
         ov = parse_overrides(overrides or [])
         if (config is None) == (resume is None):
             raise ConfigError("give exactly one of --config RECIPE or --resume RUN_DIR")
         try:
             if resume is not None:
-                out = resume_run(resume, ov)
+                cfg_file = Path(resume) / "config.yaml"
+                if not cfg_file.is_file():
+                    raise ValueError(f"{resume} is not a training run folder (no config.yaml)")
+                trainer = marl if is_marl_mapping(read_yaml(cfg_file)) else central_dqn
+                out = trainer.resume(resume, ov)
             else:
-                out = train(load_config(config, ov), run_dir)
+                cfg = load_config(config, ov)
+                trainer = marl if isinstance(cfg, MarlConfig) else central_dqn
+                out = trainer.train(cfg, run_dir)
         except TrainingInterrupted as exc:
             typer.secho(
                 f"interrupted: checkpoint saved; continue with `dqjl train --resume {exc.run_dir}`",

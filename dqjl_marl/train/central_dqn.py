@@ -14,7 +14,9 @@ Run folder (``runs/<scenario>__<variant>__s<seed>__<utc>/``):
 - ``metrics.csv``: one file with a ``kind`` column. ``kind=episode`` rows (one per finished
   episode): ``episode, env_step, update, return, length [steps], clear_time [s], collided,
   epsilon``; ``kind=update`` rows (every ``loss_log_every`` gradient steps): ``episode, env_step,
-  update, epsilon, loss`` (mean loss over those steps).
+  update, epsilon, loss`` (mean loss over those steps). Every row has ``wall_s``: seconds of
+  training wall time since the run started (continuing across resume; the only column that
+  differs between a resumed and an uninterrupted run).
 - ``checkpoints/last.pt`` and ``checkpoints/best.pt`` (atomic; everything needed to resume).
 - ``learning_curve.png``, ``eval.json`` (final held-out evaluation), ``summary.json`` (wall
   time, counters; ``complete: true`` once finished), ``tb/`` with ``logger=tensorboard``.
@@ -40,7 +42,7 @@ import yaml
 
 from dqjl_marl import core
 from dqjl_marl.config import ConfigError, from_mapping, override, read_yaml, to_dict
-from dqjl_marl.core.params import Params, load_preset
+from dqjl_marl.core.params import Params, load_preset, make_params
 from dqjl_marl.core.state import FIELDS, State
 from dqjl_marl.train import checkpoint as ckpt
 from dqjl_marl.train.buffer import ReplayBuffer
@@ -50,7 +52,7 @@ from dqjl_marl.train.variants import get_variant
 
 METRIC_COLUMNS = (
     "kind", "episode", "env_step", "update", "return", "length", "clear_time", "collided",
-    "epsilon", "loss",
+    "epsilon", "loss", "wall_s",
 )
 RESUME_OVERRIDABLE = ("episodes", "progress", "eval_episodes", "logger", "threads")
 """Config keys a resumed run may change (``dqjl train --resume RUN episodes=4000``)."""
@@ -65,9 +67,10 @@ class TrainingInterrupted(KeyboardInterrupt):
 
 
 # Factories ------------------------------------------------------------------------------------
-def scenario_params(scenario: str) -> Params:
-    """A preset name or a scenario YAML path -> Params."""
-    return load_preset(scenario)
+def scenario_params(scenario: str, overrides: dict[str, Any] | None = None) -> Params:
+    """A preset name or a scenario YAML path (plus a recipe's ``env_overrides``) -> Params."""
+    params = load_preset(scenario)
+    return make_params(params, **overrides) if overrides else params
 
 
 def epsilon_at(cfg: TrainConfig, env_steps: int) -> float:
@@ -154,22 +157,27 @@ class MetricsLog:
                 ) from exc
             self.tb = SummaryWriter(str(run_dir / "tb"))
 
-    def episode(self, ep: int, env_step: int, upd: int, m: dict[str, Any], eps: float) -> None:
+    def episode(
+        self, ep: int, env_step: int, upd: int, m: dict[str, Any], eps: float, wall_s: float
+    ) -> None:
         self.writer.writerow([_fmt(v) for v in (
             "episode", ep, env_step, upd, m["return"], m["length"], m["clear_time"],
-            int(m["collided"]), eps, float("nan"))])
+            int(m["collided"]), eps, float("nan"), round(wall_s, 3))])
         if self.tb is not None:
             self.tb.add_scalar("episode/return", m["return"], ep)
             self.tb.add_scalar("episode/length", m["length"], ep)
             self.tb.add_scalar("episode/collided", float(m["collided"]), ep)
             if not math.isnan(m["clear_time"]):
                 self.tb.add_scalar("episode/clear_time", m["clear_time"], ep)
-            self.tb.add_scalar("train/epsilon", eps, ep)
+            if not math.isnan(eps):
+                self.tb.add_scalar("train/epsilon", eps, ep)
 
-    def loss(self, ep: int, env_step: int, upd: int, eps: float, loss: float) -> None:
+    def loss(
+        self, ep: int, env_step: int, upd: int, eps: float, loss: float, wall_s: float
+    ) -> None:
         nan = float("nan")
         self.writer.writerow([_fmt(v) for v in (
-            "update", ep, env_step, upd, nan, nan, nan, "", eps, loss)])
+            "update", ep, env_step, upd, nan, nan, nan, "", eps, loss, round(wall_s, 3))])
         if self.tb is not None:
             self.tb.add_scalar("train/loss", loss, upd)
 
@@ -202,7 +210,7 @@ class CentralDQNTrainer:
         variant = get_variant(cfg.variant)
 
         # env: the batched core, episode keys from a seeded Generator --------------------------
-        self.params = scenario_params(cfg.scenario)
+        self.params = scenario_params(cfg.scenario, cfg.env_overrides)
         self.reset_rng = np.random.default_rng([cfg.seed, 0])
         self.state = self._fresh_states()
 
@@ -228,6 +236,10 @@ class CentralDQNTrainer:
         self.recent: collections.deque[float] = collections.deque(maxlen=cfg.best_window)
         self.best_score = -math.inf
         self.wall_s = 0.0
+        # Collection (policy, env step, replay insert, resets) and update time of this process
+        # (not carried across --resume): benchmarks/train_speed.py reads them from summary.json.
+        self.collect_s = self.update_s = 0.0
+        self._t0 = time.perf_counter()
         self._stop = False
 
         # run folder and logger --------------------------------------------------------------
@@ -262,7 +274,7 @@ class CentralDQNTrainer:
                        desc=f"{cfg.recipe}_{cfg.variant} s{cfg.seed}", unit="ep",
                        mininterval=1.0)
         old_handler = self._install_sigint()
-        t0 = time.perf_counter()
+        self._t0 = time.perf_counter()
         next_ckpt = (self.episodes_done // cfg.checkpoint_every + 1) * cfg.checkpoint_every
         try:
             while self.episodes_done < cfg.episodes:
@@ -273,16 +285,15 @@ class CentralDQNTrainer:
                                     eps=f"{epsilon_at(cfg, self.env_steps):.3f}", refresh=False)
                     bar.update(min(self.episodes_done, cfg.episodes) - min(n_before, cfg.episodes))
                 if self.episodes_done >= next_ckpt and self.episodes_done < cfg.episodes:
-                    self.wall_s += time.perf_counter() - t0
-                    t0 = time.perf_counter()
+                    self._tick()
                     self.save_checkpoint()
                     next_ckpt = (self.episodes_done // cfg.checkpoint_every + 1) * \
                         cfg.checkpoint_every
                 if self._stop:
-                    self.wall_s += time.perf_counter() - t0
+                    self._tick()
                     self.save_checkpoint()
                     raise TrainingInterrupted(self.run_dir)
-            self.wall_s += time.perf_counter() - t0
+            self._tick()
             self.save_checkpoint()
         finally:
             if bar is not None:
@@ -291,9 +302,19 @@ class CentralDQNTrainer:
             self.log.flush()
         return self.finish()
 
+    def _tick(self) -> None:
+        """Add the wall time since the last tick to ``wall_s``."""
+        now = time.perf_counter()
+        self.wall_s += now - self._t0
+        self._t0 = now
+
+    def _wall(self) -> float:
+        return self.wall_s + time.perf_counter() - self._t0
+
     def _collect_and_update(self) -> None:
         """One batched env step (epsilon-greedy), store it, reset finished rows, then update."""
         cfg, p = self.cfg, self.params
+        t_collect = time.perf_counter()
         s = self.state
         obs, mask = core.observation.central(s), core.observation.action_mask(s)
         eps = epsilon_at(cfg, self.env_steps)
@@ -310,17 +331,20 @@ class CentralDQNTrainer:
                 self.episodes_done += 1
                 self.recent.append(m["return"])
                 self.log.episode(self.episodes_done, self.env_steps, self.updater.n_updates,
-                                 m, eps)
+                                 m, eps, self._wall())
             s2 = core.where(done, self._fresh_states(), s2)
         self.state = s2
+        t_update = time.perf_counter()
+        self.collect_s += t_update - t_collect
         if self.env_steps >= cfg.learning_starts:
             for _ in range(cfg.updates_per_step):
                 self.loss_sum += self.updater.update(self.buffer.sample(cfg.batch_size))
                 self.loss_n += 1
                 if self.updater.n_updates % cfg.loss_log_every == 0:
                     self.log.loss(self.episodes_done, self.env_steps, self.updater.n_updates,
-                                  eps, self.loss_sum / self.loss_n)
+                                  eps, self.loss_sum / self.loss_n, self._wall())
                     self.loss_sum, self.loss_n = 0.0, 0
+        self.update_s += time.perf_counter() - t_update
 
     # --- Ctrl-C -------------------------------------------------------------------------------
     def request_stop(self) -> None:
@@ -431,6 +455,8 @@ class CentralDQNTrainer:
             "env_steps": self.env_steps,
             "updates": self.updater.n_updates,
             "wall_s": self.wall_s,
+            "collect_s": self.collect_s,
+            "update_s": self.update_s,
             "train_score_last100": float(np.mean(list(self.recent)[-100:]))
             if self.recent else None,
         }
@@ -444,7 +470,10 @@ def load_run_config(run_dir: Path) -> TrainConfig:
     path = Path(run_dir) / "config.yaml"
     if not path.is_file():
         raise ValueError(f"{run_dir} is not a training run folder (no config.yaml)")
-    return from_mapping(TrainConfig, read_yaml(path), source=str(path))
+    data = read_yaml(path)
+    # Runs written before recipes had ``env_overrides`` trained on the plain preset.
+    data.setdefault("env_overrides", {})
+    return from_mapping(TrainConfig, data, source=str(path))
 
 
 def is_complete(run_dir: Path) -> bool:

@@ -12,17 +12,19 @@ from typing import Any
 import torch
 
 FORMAT = "dqjl-central-dqn/1"
+MARL_FORMAT = "dqjl-marl/1"
+"""Format tags of the centralized and the multi-agent trainers' checkpoints."""
 
 
 class CheckpointError(ValueError):
     """A checkpoint is missing, unreadable or not a dqjl training checkpoint."""
 
 
-def save(path: Path, payload: dict[str, Any]) -> None:
+def save(path: Path, payload: dict[str, Any], fmt: str = FORMAT) -> None:
     """Write ``payload`` to ``path`` atomically (temporary file in the same folder + rename)."""
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(f".{path.name}.tmp")
-    torch.save({"format": FORMAT, **payload}, tmp)
+    torch.save({"format": fmt, **payload}, tmp)
     os.replace(tmp, path)
 
 
@@ -33,7 +35,7 @@ def copy(src: Path, dst: Path) -> None:
     os.replace(tmp, dst)
 
 
-def load(path: Path) -> dict[str, Any]:
+def load(path: Path, fmt: str = FORMAT) -> dict[str, Any]:
     """Read a checkpoint; anything wrong is a :class:`CheckpointError` naming the file."""
     path = Path(path)
     if not path.is_file():
@@ -46,6 +48,6 @@ def load(path: Path) -> dict[str, Any]:
             f"checkpoint {path} is corrupted or unreadable ({type(exc).__name__}: {exc}); "
             "the run's other files were left as they were"
         ) from None
-    if not isinstance(data, dict) or data.get("format") != FORMAT:
-        raise CheckpointError(f"{path} is not a dqjl training checkpoint (expected {FORMAT})")
+    if not isinstance(data, dict) or data.get("format") != fmt:
+        raise CheckpointError(f"{path} is not a dqjl training checkpoint (expected {fmt})")
     return data

@@ -31,6 +31,9 @@ class TrainConfig:
     variant: Literal["dqn", "ddqn", "dueling", "d3qn"]
     scenario: str
     """Scenario preset name (``paper``, ``realistic``, ...) or a preset YAML path."""
+    env_overrides: Any
+    """Scenario parameter overrides (``{rho: 0.5}``; ``{}`` for none), for training and the final
+    evaluation."""
     seed: int
     """Seeds the env episode keys, the exploration and torch (network init, replay sampling)."""
     episodes: int
@@ -83,6 +86,9 @@ class TrainConfig:
 
     def __post_init__(self) -> None:
         need = field_checker(self)
+        from dqjl_marl.train.marl_config import check_env_overrides
+
+        check_env_overrides(self.env_overrides)
 
         need(self.episodes >= 1, "episodes", ">= 1")
         need(self.num_envs >= 1, "num_envs", ">= 1")
@@ -118,12 +124,19 @@ def recipe_path(name_or_path: str | Path) -> Path:
     return path
 
 
-def load_config(
-    name_or_path: str | Path, overrides: dict[str, Any] | None = None
-) -> TrainConfig:
-    """Load a recipe strictly and apply ``key=value`` overrides (validated the same way)."""
+def load_config(name_or_path: str | Path, overrides: dict[str, Any] | None = None):
+    """Load a recipe strictly and apply ``key=value`` overrides (validated the same way).
+
+    A recipe with a ``learner`` key is a multi-agent one and gives a
+    :class:`~dqjl_marl.train.marl_config.MarlConfig`; otherwise a :class:`TrainConfig`.
+    """
+    from dqjl_marl.train.marl_config import is_marl_mapping, load_marl_config
+
     path = recipe_path(name_or_path)
-    cfg = from_mapping(TrainConfig, read_yaml(path), source=str(path))
+    data = read_yaml(path)
+    if is_marl_mapping(data):
+        return load_marl_config(path, overrides, data=data)
+    cfg = from_mapping(TrainConfig, data, source=str(path))
     if overrides:
         cfg = override(cfg, overrides, source="command-line overrides")
     return cfg

@@ -70,7 +70,7 @@ def load_model(run_dir: str | Path, checkpoint: str = "best"):
     cfg = load_run_config(run_dir)
     path = run_dir / "checkpoints" / f"{checkpoint}.pt"
     data = ckpt.load(path)
-    params = scenario_params(cfg.scenario)
+    params = scenario_params(cfg.scenario, cfg.env_overrides)
     torch.set_num_threads(cfg.threads)
     model = get_variant(cfg.variant).network(params, cfg.hidden)
     try:
@@ -81,12 +81,26 @@ def load_model(run_dir: str | Path, checkpoint: str = "best"):
     return model.eval(), cfg, params
 
 
-def load_policy(run_dir: str | Path, checkpoint: str = "best") -> QPolicy:
+def load_policy(run_dir: str | Path, checkpoint: str = "best") -> Policy:
     """The greedy policy of a training run, named ``<variant>@<run-folder>``.
+
+    A multi-agent run (its config has a ``learner`` key) gives a
+    :class:`dqjl_marl.train.marl.MarlPolicy` (per-agent observations from the core State, the
+    shared network, the yield mask); a centralized one a :class:`QPolicy`.
 
     Args:
         run_dir: a folder written by ``dqjl train``.
         checkpoint: ``best`` (default) or ``last``.
     """
+    from dqjl_marl.config import read_yaml
+    from dqjl_marl.train.marl_config import is_marl_mapping
+
+    cfg_file = Path(run_dir) / "config.yaml"
+    if checkpoint not in CHECKPOINTS:
+        raise ValueError(f"checkpoint {checkpoint!r} is invalid; valid: {', '.join(CHECKPOINTS)}")
+    if cfg_file.is_file() and is_marl_mapping(read_yaml(cfg_file)):
+        from dqjl_marl.train.marl import load_marl_policy
+
+        return load_marl_policy(run_dir, checkpoint)
     model, cfg, _ = load_model(run_dir, checkpoint)
     return QPolicy(model, name=f"{cfg.variant}@{Path(run_dir).name}")

@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-import importlib.util
-
 import numpy as np
 import pytest
 import torch
@@ -85,14 +83,6 @@ def test_matches_core_transition():
     assert np.array_equal(td["next", "observation"].numpy(), core.observation.central(s1))
 
 
-def _gym_env_available() -> bool:
-    return importlib.util.find_spec("dqjl_marl.envs.central") is not None
-
-
-@pytest.mark.skipif(
-    not _gym_env_available(),
-    reason="dqjl_marl.envs.central (Gymnasium env dqjl/Central-v0, another helper's) not present",
-)
 def test_gym_wrapper_check_env_specs():
     import gymnasium
     from torchrl.envs import GymWrapper

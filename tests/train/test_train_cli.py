@@ -14,9 +14,14 @@ from train_helpers import TINY, train_cli
 from dqjl_marl.train.variants import VARIANTS
 
 
-def _rows(run: Path) -> list[list[str]]:
+def _rows(run: Path, wall: bool = False) -> list[list[str]]:
+    """metrics.csv rows; without the ``wall_s`` column unless ``wall`` (it differs on resume)."""
     with (run / "metrics.csv").open() as f:
-        return list(csv.reader(f))
+        rows = list(csv.reader(f))
+    if wall:
+        return rows
+    j = rows[0].index("wall_s")
+    return [r[:j] + r[j + 1:] for r in rows]
 
 
 @pytest.mark.parametrize("recipe", ["paper", "fast"])
@@ -30,8 +35,10 @@ def test_smoke_every_variant_and_recipe(tmp_path, recipe, variant):
     for name in ("config.yaml", "metrics.csv", "eval.json", "summary.json",
                  "learning_curve.png", "checkpoints/last.pt", "checkpoints/best.pt"):
         assert (run / name).is_file(), name
-    rows = _rows(run)
-    assert rows[0][:3] == ["kind", "episode", "env_step"]
+    rows = _rows(run, wall=True)
+    assert rows[0][:3] == ["kind", "episode", "env_step"] and rows[0][-1] == "wall_s"
+    walls = [float(r[-1]) for r in rows[1:]]
+    assert walls == sorted(walls) and walls[0] >= 0
     kinds = {r[0] for r in rows[1:]}
     assert kinds == {"episode", "update"}
     ev = json.loads((run / "eval.json").read_text())

@@ -5,6 +5,7 @@
 recipe: fast                # recipe name in tables and figures
 variant: dqn            # dqn | ddqn (Double: DQNLoss(double_dqn=True)) | dueling (network) | d3qn
 scenario: paper               # scenario preset (paper, realistic, su2020ev_code, ...) or a preset YAML path
+env_overrides: {}             # scenario parameter overrides, e.g. {rho: 0.5} (training and final eval)
 seed: 0                       # seeds env episode keys, exploration, network init and replay sampling
 episodes: 1000                # budget: stop after this many finished episodes (paper: 2000)
 num_envs: 8                   # batched environments stepped together (paper: 1)

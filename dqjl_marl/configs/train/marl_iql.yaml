@@ -1,0 +1,49 @@
+# Independent Q-learning (IQL) with parameter sharing over the PettingZoo env `dqjl_v0`: every
+# vehicle is an agent; one shared TorchRL MultiAgentMLP maps its own observation to Q(continue),
+# Q(yield); TorchRL DQNLoss on the group keys ("vehicle", ...), departed/padding agents masked out.
+# `dqjl train --config marl_iql [key=value ...]`. Every key is required (keys of the other learner
+# family are required too and ignored).
+recipe: marl                  # recipe name in tables and figures
+learner: iql                  # iql | vdn | qmix (value-based) | mappo | ippo (clipped PPO)
+scenario: paper               # scenario preset (paper, realistic, ...) or a preset YAML path
+env_overrides: {}             # scenario parameter overrides, e.g. {rho: 0.5} (training and final eval)
+observation: local            # local (20 features, decentralized execution) | global (7K: full matrix + slot one-hot)
+reward: team                  # team (every agent gets the SPEC reward) | individual (own lane-0 / collision part)
+seed: 0                       # seeds episode keys, exploration, network init and replay sampling
+episodes: 1000                # budget: stop after this many finished episodes
+gamma: 0.99                   # discount
+lr: 5.0e-4                    # Adam learning rate
+hidden: [64, 64]              # shared per-agent MLP D -> 64 -> 64 -> 2
+grad_clip: 10.0               # max gradient norm, or null
+# value-based (iql, vdn, qmix)
+buffer_size: 20000           # replay capacity [env steps, all K agents each: ~4.5 kB local, ~23 kB global obs]
+batch_size: 32                # minibatch [env steps]
+learning_starts: 500          # env steps before the first gradient step (>= batch_size)
+train_every: 4                # env steps between rounds of gradient steps
+updates_per_train: 1          # gradient steps per round
+eps_start: 0.1                # per-agent epsilon over valid actions: start (with 20 agents, 0.5+ makes random yields pile up into collisions within ~15 steps)
+eps_end: 0.01                 # per-agent epsilon after the decay
+eps_steps: 5000              # env steps of the linear epsilon decay
+target_update: 200            # hard target update every this many gradient steps (HardUpdate)
+loss: l2                      # TD loss: l2 or smooth_l1
+double_dqn: true              # IQL only: Double DQN target
+mixer_embed_dim: 32           # QMIX only: mixing network embedding
+# PPO (mappo, ippo): ignored here
+episodes_per_batch: 8         # whole episodes per PPO batch
+ppo_epochs: 4                 # passes over each batch
+minibatch_size: 256           # env steps per minibatch
+clip_epsilon: 0.2             # PPO ratio clip
+gae_lambda: 0.95              # GAE lambda
+entropy_coef: 0.01            # entropy bonus
+critic_coef: 1.0              # value loss weight
+actor_yield_bias: -3.0        # added to the initial yield logit: P(yield) ~5%/step at the start, not 50% (20 uniform agents collide in ~15 steps)
+# run
+eval_suite: heldout           # final evaluation suite: 500 fixed held-out scenarios
+eval_episodes: 500            # scenarios of the suite in the final evaluation (0 skips it)
+checkpoint_every: 100         # write the `last` checkpoint every this many episodes
+best_window: 100              # `best` = best mean training return over this many recent episodes
+loss_log_every: 100           # log the mean loss every this many gradient steps
+threads: 1                    # torch.set_num_threads
+logger: csv                   # csv (metrics.csv) or tensorboard (metrics.csv + runs/<run>/tb)
+out_dir: runs                 # parent folder of the run folders
+progress: true                # show a tqdm bar
