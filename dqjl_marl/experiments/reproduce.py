@@ -1,0 +1,578 @@
+"""``dqjl reproduce``: the paper's experiments end to end, from a profile, resumable by stage.
+
+A profile (``configs/reproduce/{tiny,quick,paper}.yaml`` or a YAML path; loaded strictly) says
+what to train, evaluate and simulate. The run folder ``OUT`` (default ``runs/reproduce-<name>``)::
+
+    profile.yaml           the resolved profile
+    stages/<stage>.json    done-markers: inputs' hash, wall time, outputs (written last)
+    train/central/         ``dqjl variants`` layout: one run per (variant, seed), comparison.png
+    train/learners/        one ``dqjl train`` run per (decentralized recipe, seed)
+    eval/<policy>/         ``dqjl evaluate`` folders (paper-grid subset, siren baseline)
+    eval/compare_all/      the table of all policies (``dqjl compare``)
+    eval/compare/          heatmaps (reduction with 95% CIs), time-space diagrams
+    sumo/<study>/          ``dqjl sensitivity`` folders (sensitivity and heatmap figures,
+                           MDP against SUMO)
+    report.md, report.html, report.json (the manifest of every figure and table)
+
+Stages run in order ``train -> evaluate -> sumo -> report``. A stage whose marker holds the
+hash of its current inputs (its profile section and the upstream markers) is skipped; an
+interrupted stage is rerun and resumes through the resumable pieces below it (finished training
+runs are skipped and checkpointed ones resumed, evaluation shards and SUMO episodes already
+written are kept). The independent units (training runs, evaluation shards, SUMO episodes) go
+through one :mod:`~dqjl_marl.experiments.executor` (``process`` or ``ray``); results are the
+same with either.
+"""
+
+from __future__ import annotations
+
+import datetime as _dt
+import hashlib
+import json
+import os
+import shutil
+import subprocess
+import sys
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+from dqjl_marl.config import ConfigError, config_dir, field_checker, from_mapping, read_yaml
+from dqjl_marl.config import to_dict as _to_dict
+
+STAGES = ("train", "evaluate", "sumo", "report")
+BEST_TRAINED = "best_trained"
+"""SUMO policy placeholder: the trained run with the highest mean MDP return in the evaluation."""
+
+
+# Profile schema ------------------------------------------------------------------------------
+def _check_overrides(obj: Any, field: str) -> None:
+    val = getattr(obj, field)
+    if not isinstance(val, dict) or not all(isinstance(k, str) for k in val):
+        raise ConfigError(
+            f"config key {field!r} = {val!r} is invalid; valid: a mapping of recipe keys to "
+            "values (e.g. {episodes: 300})"
+        )
+
+
+@dataclass(frozen=True)
+class CentralSpec:
+    """The centralized DQN family (``dqjl variants``)."""
+
+    recipe: str
+    """Recipe family: ``configs/train/<recipe>_<variant>.yaml`` (``fast`` or ``paper``)."""
+    variants: tuple[str, ...]
+    seeds: tuple[int, ...]
+    episodes: int | None
+    """Episodes per run (null: the recipe's)."""
+    overrides: Any
+    """Extra recipe overrides for every run (a mapping; ``{}`` for none)."""
+
+    def __post_init__(self) -> None:
+        from dqjl_marl.train.variants import VARIANTS
+
+        need = field_checker(self)
+        need(all(v in VARIANTS for v in self.variants), "variants",
+             f"a list of {', '.join(VARIANTS)}")
+        need(bool(self.seeds) or not self.variants, "seeds", "a non-empty list of ints")
+        need(self.episodes is None or self.episodes >= 1, "episodes", "null or >= 1")
+        _check_overrides(self, "overrides")
+
+
+@dataclass(frozen=True)
+class LearnerSpec:
+    """One decentralized (or any other) recipe trained by ``dqjl train``."""
+
+    recipe: str
+    """A shipped recipe name (``marl_iql``) or a recipe YAML path."""
+    seeds: tuple[int, ...]
+    overrides: Any
+    """``key=value`` overrides passed to ``dqjl train`` (a mapping; ``{}`` for none)."""
+
+    def __post_init__(self) -> None:
+        field_checker(self)(bool(self.seeds), "seeds", "a non-empty list of ints")
+        _check_overrides(self, "overrides")
+
+
+@dataclass(frozen=True)
+class EvalSpec:
+    """Policies evaluated in the MDP (``dqjl evaluate`` + ``dqjl compare``)."""
+
+    suite: str
+    scenarios_per_cell: int | None
+    """The first N scenarios of every cell of the suite (null: all)."""
+    policies: tuple[str, ...]
+    """Policy specs (``siren``, ``planner:n_samples=4,horizon=20``, ...); ``siren`` required."""
+    trained: bool
+    """Also evaluate every run of the train stage."""
+    shard_size: int
+    time_space_index: int | None
+    """Suite index of the time-space scenario (null: the first of the reference cell)."""
+
+    def __post_init__(self) -> None:
+        need = field_checker(self)
+        need("siren" in self.policies, "policies", "a list that contains siren (the baseline)")
+        need(self.scenarios_per_cell is None or self.scenarios_per_cell >= 1,
+             "scenarios_per_cell", "null or >= 1")
+        need(self.shard_size >= 1, "shard_size", ">= 1")
+
+
+@dataclass(frozen=True)
+class SumoStudy:
+    """One ``dqjl sensitivity`` study."""
+
+    name: str
+    systems: tuple[str, ...]
+    policy: str | None
+    """Policy of the RL systems: a registry name, a run folder, ``best_trained`` or null."""
+
+    def __post_init__(self) -> None:
+        from dqjl_marl.sumo.systems import SYSTEMS
+
+        need = field_checker(self)
+        need(bool(self.name) and "/" not in self.name, "name", "a folder name")
+        need(bool(self.systems) and all(s in SYSTEMS for s in self.systems), "systems",
+             f"a non-empty list of {', '.join(SYSTEMS)}")
+
+
+@dataclass(frozen=True)
+class SumoSpec:
+    suite: str
+    scenarios_per_cell: int | None
+    """The first N scenarios of every cell (null: all)."""
+    timeout_s: float
+    """Wall-clock limit of one SUMO episode [s]."""
+    studies: tuple[SumoStudy, ...]
+
+    def __post_init__(self) -> None:
+        need = field_checker(self)
+        need(self.scenarios_per_cell is None or self.scenarios_per_cell >= 1,
+             "scenarios_per_cell", "null or >= 1")
+        need(self.timeout_s > 0, "timeout_s", "> 0")
+        names = [s.name for s in self.studies]
+        need(len(set(names)) == len(names), "studies", "studies with distinct names")
+
+
+@dataclass(frozen=True)
+class Profile:
+    """A reproduction profile (``configs/reproduce/quick.yaml``)."""
+
+    name: str
+    description: str
+    expected_minutes: float
+    """The stated wall time of the whole run on the project's 2-core machine [min]."""
+    centralized: CentralSpec
+    decentralized: tuple[LearnerSpec, ...]
+    evaluate: EvalSpec
+    sumo: SumoSpec
+
+    def __post_init__(self) -> None:
+        field_checker(self)(self.expected_minutes > 0, "expected_minutes", "> 0")
+
+
+def profile_path(name_or_path: str | Path) -> Path:
+    text = str(name_or_path)
+    if text.endswith((".yaml", ".yml")) or "/" in text:
+        return Path(text)
+    path = config_dir() / "reproduce" / f"{text}.yaml"
+    if not path.is_file():
+        avail = sorted(p.stem for p in (config_dir() / "reproduce").glob("*.yaml"))
+        raise ConfigError(f"unknown profile {text!r}; available: {', '.join(avail)} (or a YAML"
+                          " path)")
+    return path
+
+
+def load_profile(name_or_path: str | Path) -> Profile:
+    """Load a profile strictly and check that its recipes and suites exist."""
+    from dqjl_marl.experiments.suites import load_suite
+    from dqjl_marl.train.config import recipe_path
+
+    path = profile_path(name_or_path)
+    prof = from_mapping(Profile, read_yaml(path), source=str(path))
+    for v in prof.centralized.variants:
+        recipe_path(f"{prof.centralized.recipe}_{v}")
+    for ls in prof.decentralized:
+        if not recipe_path(ls.recipe).is_file():
+            raise ConfigError(f"decentralized recipe {ls.recipe!r} (in {path}): file not found")
+    load_suite(prof.evaluate.suite)
+    load_suite(prof.sumo.suite)
+    return prof
+
+
+# Stage bookkeeping ---------------------------------------------------------------------------
+def _hash(obj: Any) -> str:
+    return hashlib.sha256(json.dumps(obj, sort_keys=True, default=str).encode()).hexdigest()[:16]
+
+
+def _atomic_write(path: Path, text: str) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
+    tmp.write_text(text, encoding="utf-8")
+    os.replace(tmp, path)
+
+
+def read_marker(out: Path, stage: str) -> dict[str, Any] | None:
+    path = Path(out) / "stages" / f"{stage}.json"
+    if not path.is_file():
+        return None
+    try:
+        return json.loads(path.read_text())
+    except json.JSONDecodeError:
+        return None
+
+
+def _safe(label: str) -> str:
+    return "".join(ch if ch.isalnum() or ch in "-_.+=" else "_" for ch in label)
+
+
+def _subset(suite_ref: str, per_cell: int | None) -> list[int] | None:
+    """Suite indices of the first ``per_cell`` scenarios of every cell (None: all)."""
+    if per_cell is None:
+        return None
+    from dqjl_marl.experiments.suites import load_suite
+
+    suite = load_suite(suite_ref)
+    return [it["index"] for it in suite.items() if it["index"] % suite.scenarios_per_cell
+            < per_cell]
+
+
+@dataclass
+class Context:
+    profile: Profile
+    out: Path
+    executor: Any
+    workers: int
+    command: str
+    progress: bool = False
+    log: Callable[[str], None] = print
+
+
+# Stage: train --------------------------------------------------------------------------------
+def learner_job(recipe: str, seed: int, overrides: dict[str, Any], run_dir: str) -> dict:
+    """Train one ``dqjl train`` recipe into ``run_dir`` (an executor unit; skipped when its
+    done-file exists, a started run is set aside and trained afresh). Uses the ``dqjl train``
+    command line, the stable interface of every recipe family."""
+    run = Path(run_dir)
+    done = run.with_name(run.name + ".done.json")
+    if done.is_file():
+        return json.loads(done.read_text())
+    if run.exists():
+        stamp = _dt.datetime.now(_dt.UTC).strftime("%Y%m%dT%H%M%SZ")
+        run.rename(run.with_name(f"{run.name}.partial-{stamp}"))
+    ov = {"seed": seed, "progress": False, **overrides}
+    args = [f"{k}={json.dumps(v) if not isinstance(v, str) else v}" for k, v in ov.items()]
+    cmd = [sys.executable, "-c", "from dqjl_marl.cli import main; main()", "train",
+           "--config", recipe, "--run-dir", str(run), *args]
+    t0 = time.monotonic()
+    res = subprocess.run(cmd, capture_output=True, text=True)
+    if res.returncode != 0:
+        raise RuntimeError(f"`dqjl train --config {recipe}` (seed {seed}) failed with exit "
+                           f"code {res.returncode}:\n{res.stderr[-2000:]}")
+    info = {"recipe": recipe, "seed": seed, "run_dir": str(run),
+            "wall_s": time.monotonic() - t0}
+    _atomic_write(done, json.dumps(info, indent=2))
+    return info
+
+
+def stage_train(ctx: Context) -> dict[str, Any]:
+    from dqjl_marl.train.compare import run_comparison
+
+    prof = ctx.profile
+    c = prof.centralized
+    central = ctx.out / "train" / "central"
+    runs: list[str] = []
+    if c.variants:
+        ctx.log(f"[train] {len(c.variants)} variant(s) x {len(c.seeds)} seed(s), recipe "
+                f"{c.recipe}")
+        run_comparison(c.recipe, list(c.seeds), central, episodes=c.episodes,
+                       workers=ctx.workers, variants=list(c.variants), extra=dict(c.overrides),
+                       executor=ctx.executor)
+        runs += [str(p.resolve()) for p in sorted(central.glob("*__*__s*"))
+                 if p.is_dir() and ".partial-" not in p.name
+                 and p.name.split("__")[1] in c.variants
+                 and int(p.name.rsplit("__s", 1)[1]) in c.seeds]
+    learners = ctx.out / "train" / "learners"
+    jobs = [(ls.recipe, s, dict(ls.overrides),
+             str((learners / f"{Path(ls.recipe).stem}__s{s}").resolve()))
+            for ls in prof.decentralized for s in ls.seeds]
+    if jobs:
+        ctx.log(f"[train] {len(jobs)} decentralized run(s)")
+        learners.mkdir(parents=True, exist_ok=True)
+        for _ in ctx.executor.map(learner_job, jobs):
+            pass
+        learner_runs = [j[3] for j in jobs]
+        _learner_curves(learner_runs, learners / "learning_curves.png")
+    else:
+        learner_runs = []
+    return {"central": runs, "learners": learner_runs}
+
+
+def _learner_curves(run_dirs: list[str], path: Path, window: int = 100) -> None:
+    """Running-mean training return of every learner run (from its ``metrics.csv``)."""
+    import numpy as np
+    from matplotlib.figure import Figure
+
+    from dqjl_marl.train.plots import read_episodes, running_mean
+
+    fig = Figure(figsize=(7, 4), dpi=100, layout="constrained")
+    ax = fig.subplots()
+    drawn = 0
+    for k, r in enumerate(run_dirs):
+        try:
+            ep = read_episodes(Path(r) / "metrics.csv")
+            y = running_mean(np.asarray(ep["return"], dtype=float), window)
+        except Exception:  # a recipe family that logs differently: leave it out of the figure
+            continue
+        ax.plot(np.arange(1, len(y) + 1), y, color=f"C{k}", label=Path(r).name)
+        drawn += 1
+    ax.set_xlabel("episode")
+    ax.set_ylabel(f"return (running mean of {window})")
+    ax.set_title("decentralized learners", fontsize=9)
+    ax.grid(alpha=0.3)
+    if drawn:
+        ax.legend(fontsize=7, loc="lower right")
+    fig.savefig(path)
+
+
+# Stage: evaluate ------------------------------------------------------------------------------
+def stage_evaluate(ctx: Context, trained: dict[str, Any]) -> dict[str, Any]:
+    from dqjl_marl.experiments.compare import compare
+    from dqjl_marl.experiments.evaluate import evaluate, policy_label
+
+    e = ctx.profile.evaluate
+    indices = _subset(e.suite, e.scenarios_per_cell)
+    specs = list(e.policies)
+    if e.trained:
+        specs += trained["central"] + trained["learners"]
+    ev_dir = ctx.out / "eval"
+    folders: dict[str, str] = {}
+    order = ["siren", *[s for s in specs if s != "siren"]]  # siren first: the others' baseline
+    for spec in order:
+        label = policy_label(spec)
+        folder = ev_dir / _safe(label)
+        ctx.log(f"[evaluate] {label}")
+        evaluate(spec, e.suite, out=folder, workers=ctx.workers, shard_size=e.shard_size,
+                 indices=indices, progress=ctx.progress,
+                 baseline=None if spec == "siren" else folders["siren"], executor=ctx.executor)
+        folders[label] = str(folder)
+    labels = list(folders)
+    compare([folders[k] for k in labels], ev_dir / "compare_all", figures=False)
+    key = _key_policies(labels, trained, folders)
+    ts = e.time_space_index if e.time_space_index is not None else _reference_index(e.suite,
+                                                                                  indices)
+    compare([folders[k] for k in key], ev_dir / "compare", figures=True, time_space_index=ts)
+    best = _best_trained(folders, trained)
+    return {"folders": folders, "key_policies": key, "best_trained": best,
+            "time_space_index": ts}
+
+
+def _key_policies(labels: list[str], trained: dict[str, Any],
+                  folders: dict[str, str]) -> list[str]:
+    """The policies of the figures: the rules and the planner, the best centralized run and
+    the best run of each decentralized recipe (every run makes the figures unreadable; the
+    full table has them all)."""
+    central = {Path(p).name for p in trained["central"]}
+    learners = {Path(p).name for p in trained["learners"]}
+    key = [lab for lab in labels if lab not in central | learners]
+    fams: dict[str, list[str]] = {}
+    for lab in labels:
+        if lab in central:
+            fams.setdefault("central", []).append(lab)
+        elif lab in learners:
+            fams.setdefault(lab.rsplit("__s", 1)[0], []).append(lab)
+    for members in fams.values():
+        key.append(max(members, key=lambda lab: _mean_return(folders[lab])))
+    return key
+
+
+def _mean_return(folder: str | Path) -> float:
+    s = json.loads((Path(folder) / "summary.json").read_text())
+    ret = s["overall"]["return"]["mean"]
+    return ret if ret == ret else -float("inf")
+
+
+def _reference_index(suite_ref: str, indices: list[int] | None) -> int | None:
+    """First evaluated scenario of the paper's reference cell (12.5 m/veh, 5 m/s)."""
+    from dqjl_marl.experiments.sensitivity import REFERENCE
+    from dqjl_marl.experiments.suites import load_suite
+
+    wanted = None if indices is None else set(indices)
+    for it in load_suite(suite_ref).items():
+        if (it["v_b"] == REFERENCE["v_b"] and it["spacing"] == REFERENCE["spacing"]
+                and (wanted is None or it["index"] in wanted)):
+            return int(it["index"])
+    return None
+
+
+def _best_trained(folders: dict[str, str], trained: dict[str, Any]) -> str | None:
+    """The trained run folder with the highest mean return in the evaluation."""
+    runs = [p for p in trained["central"] + trained["learners"] if Path(p).name in folders]
+    if not runs:
+        return None
+    return max(runs, key=lambda p: _mean_return(folders[Path(p).name]))
+
+
+# Stage: sumo ---------------------------------------------------------------------------------
+def stage_sumo(ctx: Context, evaluated: dict[str, Any]) -> dict[str, Any]:
+    from dqjl_marl.experiments.sensitivity import StudySpec, run_study
+
+    s = ctx.profile.sumo
+    indices = _subset(s.suite, s.scenarios_per_cell)
+    out: dict[str, Any] = {}
+    for st in s.studies:
+        policy = st.policy
+        if policy == BEST_TRAINED:
+            policy = evaluated.get("best_trained")
+            if policy is None:
+                ctx.log(f"[sumo] study {st.name}: no trained run to use; skipped")
+                continue
+        ctx.log(f"[sumo] study {st.name}: {', '.join(st.systems)} (policy {policy})")
+        spec = StudySpec(suite=s.suite, systems=tuple(st.systems), policy=policy,
+                         indices=None if indices is None else tuple(indices))
+        folder = ctx.out / "sumo" / st.name
+        run_study(spec, folder, workers=ctx.workers, timeout_s=s.timeout_s,
+                  progress=ctx.progress, executor=ctx.executor)
+        out[st.name] = {"folder": str(folder), "policy": policy}
+    return out
+
+
+# Driver --------------------------------------------------------------------------------------
+def versions() -> dict[str, str]:
+    """Versions of Python and the libraries the results depend on."""
+    from importlib import metadata
+
+    out = {"python": sys.version.split()[0]}
+    for dist in ("dqjl_marl", "numpy", "torch", "torchrl", "tensordict", "gymnasium",
+                 "pettingzoo", "eclipse-sumo", "matplotlib", "ray"):
+        try:
+            out[dist] = metadata.version(dist)
+        except metadata.PackageNotFoundError:
+            continue
+    try:
+        head = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True,
+                              text=True, cwd=Path(__file__).parent, timeout=10)
+        dirty = subprocess.run(["git", "status", "--porcelain"], capture_output=True,
+                               text=True, cwd=Path(__file__).parent, timeout=10)
+        if head.returncode == 0:
+            out["git"] = head.stdout.strip() + (" (modified)" if dirty.stdout.strip() else "")
+    except (OSError, subprocess.SubprocessError):
+        pass
+    return out
+
+
+def machine() -> str:
+    import platform
+
+    cpu = platform.processor() or ""
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                cpu = line.split(":", 1)[1].strip()
+                break
+    except OSError:
+        pass
+    return f"{platform.system()} {platform.machine()}, {os.cpu_count()} CPU(s) {cpu}".strip()
+
+
+def run_reproduce(
+    profile: str | Path | Profile,
+    out: str | Path | None = None,
+    executor: str = "process",
+    workers: int | None = None,
+    ray_address: str | None = None,
+    stages: Sequence[str] | None = None,
+    docs_copy: str | Path | None = None,
+    command: str | None = None,
+    progress: bool = False,
+    log: Callable[[str], None] = print,
+) -> dict[str, Any]:
+    """Run (or resume) the profile's stages into ``out``; returns the stage markers.
+
+    Args:
+        profile: a profile name, YAML path or :class:`Profile`.
+        out: run folder (default ``runs/reproduce-<profile name>``).
+        executor: ``process`` or ``ray`` (same results).
+        workers: processes / Ray tasks in flight (default: the CPU count).
+        ray_address: a Ray cluster (``--executor ray``); default: a local instance.
+        stages: run only these stages (their upstream markers must exist); default all.
+        docs_copy: also write the report with small PNGs into this folder (``docs/...``).
+        command: the command line recorded in the report.
+    """
+    from dqjl_marl.experiments.executor import make_executor
+
+    prof = profile if isinstance(profile, Profile) else load_profile(profile)
+    out = Path(out) if out else Path("runs") / f"reproduce-{prof.name}"
+    out.mkdir(parents=True, exist_ok=True)
+    wanted = list(STAGES) if stages is None else list(stages)
+    bad = [s for s in wanted if s not in STAGES]
+    if bad:
+        raise ConfigError(f"stages {bad} are invalid; valid: {', '.join(STAGES)}")
+    workers = os.cpu_count() or 1 if workers is None else int(workers)
+    if workers < 1:
+        raise ConfigError(f"workers = {workers} is invalid; valid: >= 1")
+    _atomic_write(out / "profile.yaml", yaml.safe_dump(_to_dict(prof), sort_keys=False))
+    command = command or "dqjl reproduce --profile " + prof.name
+    ex = None
+    markers: dict[str, dict[str, Any]] = {}
+    sections = {"train": {"centralized": _to_dict(prof.centralized),
+                          "decentralized": _to_dict(prof.decentralized)},
+                "evaluate": _to_dict(prof.evaluate), "sumo": _to_dict(prof.sumo),
+                "report": {"name": prof.name, "docs_copy": str(docs_copy or "")}}
+    upstream: dict[str, Any] = {}
+    try:
+        for stage in STAGES:
+            inputs = {"section": sections[stage], "upstream": upstream.copy()}
+            h = _hash(inputs)
+            marker = read_marker(out, stage)
+            if marker and marker.get("inputs_hash") == h and stage != "report":
+                log(f"[{stage}] done earlier ({marker['wall_s']:.0f} s); skipped")
+                markers[stage] = marker
+                upstream[stage] = h
+                continue
+            if stage not in wanted:
+                if any(s in wanted for s in STAGES[STAGES.index(stage) + 1:]):
+                    raise ConfigError(f"stage {stage!r} is not done (no current marker in "
+                                      f"{out / 'stages'}); run it first")
+                break
+            if marker and stage in ("evaluate", "sumo"):
+                # Done with other inputs (a changed profile or retrained runs): start afresh.
+                stale = out / ("eval" if stage == "evaluate" else "sumo")
+                log(f"[{stage}] inputs changed since {marker['finished']}; removing {stale}")
+                shutil.rmtree(stale, ignore_errors=True)
+            if ex is None and stage != "report":
+                ex = make_executor(executor, workers=workers, address=ray_address)
+            log(f"[{stage}] running")
+            t0 = time.monotonic()
+            if stage == "train":
+                result = stage_train(Context(prof, out, ex, workers, command, progress, log))
+            elif stage == "evaluate":
+                result = stage_evaluate(Context(prof, out, ex, workers, command, progress, log),
+                                        markers["train"]["outputs"])
+            elif stage == "sumo":
+                result = stage_sumo(Context(prof, out, ex, workers, command, progress, log),
+                                    markers["evaluate"]["outputs"])
+            else:
+                from dqjl_marl.report.report import write_report
+
+                timings = {k: v["wall_s"] for k, v in markers.items()}
+                result = write_report(out, prof, markers, timings, command=command,
+                                      executor=(ex.describe() if ex else executor),
+                                      versions=versions(), machine=machine(),
+                                      docs_copy=docs_copy)
+            marker = {"stage": stage, "inputs_hash": h, "wall_s": time.monotonic() - t0,
+                      "finished": _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds"),
+                      "outputs": result}
+            _atomic_write(out / "stages" / f"{stage}.json", json.dumps(marker, indent=2))
+            markers[stage] = marker
+            upstream[stage] = h
+            log(f"[{stage}] finished in {marker['wall_s']:.0f} s")
+    finally:
+        if ex is not None:
+            ex.close()
+    return markers
+
+
+__all__ = ["STAGES", "Profile", "load_profile", "read_marker", "run_reproduce"]

@@ -1,0 +1,159 @@
+"""``dqjl reproduce``: the tiny profile end to end, every figure and table of the report, resume
+after a simulated kill without redoing finished stages, strict profiles."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+import yaml
+from typer.testing import CliRunner
+
+from dqjl_marl.cli import app
+from dqjl_marl.config import ConfigError
+from dqjl_marl.experiments import reproduce as rp
+
+EXPECTED_FIGURES = {
+    "learning_curves", "reduction_heatmap", "collision_heatmap", "time_space",
+    "sensitivity_learned", "sumo_heatmap_learned", "mdp_vs_sumo_learned",
+    "sensitivity_all_now", "passing_time_distribution", "learner_curves",
+}
+EXPECTED_TABLES = {
+    "stage_timings", "training_table", "all_policies", "reference_cell_mdp",
+    "reference_cell_sumo", "sumo_totals_learned", "mdp_vs_sumo_learned", "departures",
+    "learners_table",
+}
+
+
+@pytest.fixture(scope="module")
+def tiny_run(tmp_path_factory) -> Path:
+    out = tmp_path_factory.mktemp("repro") / "tiny"
+    res = CliRunner().invoke(app, ["reproduce", "--profile", "tiny", "--out", str(out),
+                                   "--workers", "1"])
+    assert res.exit_code == 0, res.output + repr(res.exception)
+    return out
+
+
+def test_tiny_profile_end_to_end(tiny_run: Path):
+    out = tiny_run
+    for stage in rp.STAGES:
+        assert (out / "stages" / f"{stage}.json").is_file(), stage
+    md = (out / "report.md").read_text()
+    html = (out / "report.html").read_text()
+    man = json.loads((out / "report.json").read_text())
+    assert EXPECTED_FIGURES <= set(man["figures"]), set(man["figures"])
+    assert EXPECTED_TABLES <= set(man["tables"]), set(man["tables"])
+    for name, fig in man["figures"].items():
+        path = out / fig["path"]
+        assert path.is_file() and path.stat().st_size > 1000, name
+        assert path.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n", name
+        assert fig["path"] in md, name
+    assert html.count("data:image/png;base64,") == len(man["figures"])
+    for name, tab in man["tables"].items():
+        assert tab["rows"] >= 1, name
+    for heading in ("Where we differ from the paper, and why", "14.89",
+                    "MDP against SUMO", "Time-space diagrams", "All policies in the MDP",
+                    "dqjl reproduce --profile tiny"):
+        assert heading in md, heading
+    # The table of all policies has the planner and every trained variant.
+    table = md.split("## All policies in the MDP")[1].split("## ")[0]
+    assert "planner" in table and "safe_sequential" in table
+    for v in ("dqn", "ddqn", "dueling", "d3qn"):
+        assert f"__{v}__s0" in table, v
+    assert "marl_iql__s0" in table  # the decentralized learner of the tiny profile
+
+
+def test_resume_after_kill_redoes_no_finished_stage(tiny_run: Path, monkeypatch, tmp_path):
+    out = tmp_path / "tiny"
+    # A fresh run folder that already trained (the fixture's training, copied with its marker).
+    import shutil
+
+    shutil.copytree(tiny_run / "train", out / "train")
+    (out / "stages").mkdir()
+    marker = json.loads((tiny_run / "stages" / "train.json").read_text())
+    marker["outputs"] = {k: [p.replace(str(tiny_run), str(out)) for p in v]
+                         for k, v in marker["outputs"].items()}
+    (out / "stages" / "train.json").write_text(json.dumps(marker))
+    train_mtime = (out / "stages" / "train.json").stat().st_mtime_ns
+
+    import dqjl_marl.experiments.evaluate as ev
+    import dqjl_marl.train.compare as tc
+
+    def no_training(*a, **k):
+        raise AssertionError("the finished train stage was redone")
+
+    monkeypatch.setattr(tc, "run_comparison", no_training)
+    real = ev.evaluate
+    calls: list[str] = []
+
+    def killed_on_third(spec, *a, **k):
+        calls.append(spec)
+        if len(calls) == 3:
+            raise KeyboardInterrupt("simulated kill")
+        return real(spec, *a, **k)
+
+    monkeypatch.setattr(ev, "evaluate", killed_on_third)
+    with pytest.raises(KeyboardInterrupt):
+        rp.run_reproduce("tiny", out, workers=1, log=lambda m: None)
+    assert rp.read_marker(out, "evaluate") is None
+    done = {p.name: (p / "episodes.csv").stat().st_mtime_ns
+            for p in (out / "eval").iterdir() if (p / "episodes.csv").is_file()}
+    assert set(done) == {"siren", "none"}
+
+    # Resume: the evaluations done before the kill are kept, the rest finishes.
+    recomputed: list[int] = []
+
+    def counting(spec, *a, **k):
+        res = real(spec, *a, **k)
+        recomputed.append(res.computed_shards) if spec in ("siren", "none") else None
+        return res
+
+    monkeypatch.setattr(ev, "evaluate", counting)
+    markers = rp.run_reproduce("tiny", out, workers=1, log=lambda m: None)
+    assert set(markers) == set(rp.STAGES)
+    assert recomputed == [0, 0]
+    assert (out / "stages" / "train.json").stat().st_mtime_ns == train_mtime
+    for name, mtime in done.items():
+        assert (out / "eval" / name / "episodes.csv").stat().st_mtime_ns == mtime
+    assert (out / "report.md").is_file()
+
+    # A third run skips every stage but the report.
+    import dqjl_marl.experiments.sensitivity as sens
+
+    monkeypatch.setattr(ev, "evaluate", no_training)
+    monkeypatch.setattr(sens, "run_study", no_training)
+    docs = tmp_path / "docs_report"
+    again = rp.run_reproduce("tiny", out, workers=1, docs_copy=docs, log=lambda m: None)
+    for stage in ("train", "evaluate", "sumo"):
+        assert again[stage]["finished"] == markers[stage]["finished"]
+    # The docs copy: the same report with small PNGs next to it.
+    text = (docs / "report.md").read_text()
+    pngs = sorted((docs / "img").glob("*.png"))
+    assert len(pngs) == len(again["report"]["outputs"]["figures"])
+    for png in pngs:
+        assert f"img/{png.name}" in text
+        assert 0 < png.stat().st_size < 200_000, png.name
+
+
+def test_profiles_load_strictly(tmp_path):
+    for name in ("tiny", "quick", "paper"):
+        prof = rp.load_profile(name)
+        assert prof.name == name and prof.expected_minutes > 0
+        assert set(prof.centralized.variants) == {"dqn", "ddqn", "dueling", "d3qn"}
+    assert rp.load_profile("quick").expected_minutes <= 12
+    data = yaml.safe_load(rp.profile_path("tiny").read_text())
+    data["evaluate"]["typo"] = 1
+    bad = tmp_path / "bad.yaml"
+    bad.write_text(yaml.safe_dump(data))
+    with pytest.raises(ConfigError, match=r"unknown config key\(s\) evaluate.typo"):
+        rp.load_profile(bad)
+    data["evaluate"].pop("typo")
+    data["evaluate"]["policies"] = ["none"]
+    bad.write_text(yaml.safe_dump(data))
+    with pytest.raises(ConfigError, match="contains siren"):
+        rp.load_profile(bad)
+    with pytest.raises(ConfigError, match="unknown profile 'nope'"):
+        rp.load_profile("nope")
+    with pytest.raises(ConfigError, match="stages"):
+        rp.run_reproduce("tiny", tmp_path / "x", stages=["bake"], log=lambda m: None)
