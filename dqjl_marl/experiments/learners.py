@@ -119,10 +119,17 @@ class Run:
 
 
 def run_label(config: dict[str, Any]) -> str:
-    """``<recipe>/<learner or variant>`` of a run's config (``learner`` wins over ``variant``)."""
+    """``<recipe>/<learner or variant>[-global][-key=value]`` of a run's config (``learner`` wins
+    over ``variant``; runs with the same label are seeds of one learner)."""
     name = config.get("learner") or config.get("variant")
     if not name:
         raise ConfigError("config.yaml has neither 'learner' nor 'variant'; valid: a dqjl run")
+    # Settings that make a different learner, not another seed: global observations (the
+    # decentralized default is local) and training-time scenario overrides such as rho.
+    if config.get("observation", "local") != "local":
+        name = f"{name}-{config['observation']}"
+    for k, v in sorted((config.get("env_overrides") or {}).items()):
+        name = f"{name}-{k}={v}"
     recipe = config.get("recipe")
     return f"{recipe}/{name}" if recipe else str(name)
 

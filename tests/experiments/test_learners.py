@@ -239,3 +239,13 @@ def test_real_tiny_run_end_to_end(tiny_run, tmp_path):
     again = CliRunner().invoke(app, args, catch_exceptions=False)
     assert again.exit_code == 0, again.output
     assert (out / "table.md").read_text() == table
+
+
+def test_run_label_separates_observation_and_overrides():
+    from dqjl_marl.experiments.learners import run_label
+
+    assert run_label({"recipe": "marl", "learner": "iql", "observation": "local"}) == "marl/iql"
+    assert run_label({"recipe": "marl", "learner": "iql", "observation": "global"}) == \
+        "marl/iql-global"
+    assert run_label({"recipe": "paper", "variant": "ddqn", "env_overrides": {"rho": 0.5}}) == \
+        "paper/ddqn-rho=0.5"
