@@ -3,7 +3,7 @@
 # `dqjl reproduce --profile quick`. Every key is required.
 name: quick
 description: fast recipe (1 seed), learners on short budgets, 5 scenarios per paper_grid cell in the MDP, 3 in SUMO
-expected_minutes: 12            # stated wall time on the project's 2-core machine [min]
+expected_minutes: 6             # stated wall time [min]: measured 2026-12-13 on the 2-core machine, 5.2 min of stages when idle (6.2 min from a fresh clone with the install, pip cache warm), 10.6 min when shared with other jobs
 centralized:                    # the four DQN variants (dqjl variants)
   recipe: fast                  # configs/train/fast_<variant>.yaml (8 envs, 1000 episodes)
   variants: [dqn, ddqn, dueling, d3qn]
