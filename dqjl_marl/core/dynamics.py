@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import dataclasses
 import functools
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -20,6 +21,7 @@ from dqjl_marl.core.emv import (
     emv_step_one,
     idm_acceleration,
     lane0_leader,
+    lane0_leader_one,
     passing_time,
     siren_instructions,
 )
@@ -43,6 +45,8 @@ class StepResult:
     connected vehicle, or the siren rule for an unconnected one (``rho < 1``)."""
     terminated: np.ndarray
     truncated: np.ndarray
+    n_lane0: np.ndarray | None = None
+    """``N_0`` after the step: on-segment lane-0 vehicles (``state.n_lane0`` of the new state)."""
 
 
 def _slots(shape: tuple[int, int]) -> np.ndarray:
@@ -83,8 +87,9 @@ def collisions(order: np.ndarray, x, length, lane, active, d: float):
     B, K = x.shape
     # 1-d np.take with flat indices is ~4x faster than 2-d fancy indexing at large B.
     flat = order + (np.arange(B) * K)[:, None] if B > 1 else order
-    xs, rears = np.take(x.ravel(), flat), np.take((x - length).ravel(), flat)
-    ys, acts = np.take(lane.ravel(), flat), np.take(active.ravel(), flat)
+    # (the array methods skip the np.take wrapper: ~0.5 us a call, which counts for one env)
+    xs, rears = x.ravel().take(flat), (x - length).ravel().take(flat)
+    ys, acts = lane.ravel().take(flat), active.ravel().take(flat)
     pair = acts[:, :-1] & acts[:, 1:] & (ys[:, :-1] == ys[:, 1:]) & (xs[:, :-1] + d > rears[:, 1:])
     hit = pair.any(axis=1)
     crashed = None
@@ -203,28 +208,40 @@ def step(
 
     # 7. The EMV (SPEC 7): IDM behind the nearest lane-0 vehicle ahead, never overlapping it.
     lane0_new = active_new & (lane_new == 0)
-    new_rear, new_v = lane0_leader(x_new, v_new, state.length, lane0_new)
-    emv_args = (state.emv_x, state.emv_v, state.emv_lead_rear, state.emv_lead_v, new_rear, new_v)
-    if len(new_rear) == 1:  # a single env: Python floats are ~4x cheaper than numpy calls
-        ex, ev = emv_step_one(params, *(float(a[0]) for a in emv_args))
+    if len(lane0_new) == 1:  # a single env: Python floats are ~4x cheaper than numpy calls
+        nr, nv = lane0_leader_one(x_new, v_new, state.length, lane0_new)
+        old = (state.emv_x, state.emv_v, state.emv_lead_rear, state.emv_lead_v)
+        ex, ev = emv_step_one(params, *(float(a[0]) for a in old), nr, nv)
         emv_x, emv_v = np.array([ex]), np.array([ev])
+        new_rear, new_v = np.array([nr]), np.array([nv])
+        through = ex >= L
     else:
-        emv_x, emv_v = emv_step(params, *emv_args)
+        new_rear, new_v = lane0_leader(x_new, v_new, state.length, lane0_new)
+        emv_x, emv_v = emv_step(
+            params, state.emv_x, state.emv_v, state.emv_lead_rear, state.emv_lead_v,
+            new_rear, new_v,
+        )
+        through = np.count_nonzero(emv_x >= L)
     emv_pass = state.emv_pass_time
-    if np.count_nonzero(emv_x >= L):
+    if through:
         emv_pass = passing_time(params, state.t, state.emv_x, emv_x, emv_pass)
 
     # Reward, termination, truncation (SPEC 5).
-    n0 = lane0_new.sum(axis=1)
-    comps = components(params, n0, hit)
-    reward = combine(params, comps, hit)
     t_new = state.t + 1
-    cleared = n0 == 0
-    terminated = cleared | (hit & params.terminate_on_collision)
-    truncated = (t_new >= state.t_max) & ~terminated
-    clear_time = state.clear_time
-    if np.count_nonzero(cleared):
-        clear_time = np.where(np.isnan(clear_time) & cleared, t_new * dt, clear_time)
+    n0 = lane0_new.sum(axis=1)
+    if len(hit) == 1:
+        comps, reward, terminated, truncated, clear_time = _outcome_one(
+            params, state, int(n0[0]), bool(hit[0])
+        )
+    else:
+        comps = components(params, n0, hit)
+        reward = combine(params, comps, hit)
+        cleared = n0 == 0
+        terminated = cleared | (hit & params.terminate_on_collision)
+        truncated = (t_new >= state.t_max) & ~terminated
+        clear_time = state.clear_time
+        if np.count_nonzero(cleared):
+            clear_time = np.where(np.isnan(clear_time) & cleared, t_new * dt, clear_time)
 
     new = make_state(
         x=x_new,
@@ -256,12 +273,30 @@ def step(
         terminated=terminated,
         truncated=truncated,
     )
-    result = StepResult(reward, comps, hit, instr, terminated, truncated)
+    result = StepResult(reward, comps, hit, instr, terminated, truncated, n0)
     if freeze_done:
         done = state.terminated | state.truncated
         if np.count_nonzero(done):
             new, result = _freeze(done, state, new, result)
     return new, result
+
+
+def _outcome_one(params: Params, state: State, n0: int, hit: bool):
+    """Reward components, reward, terminated, truncated and clear time of a batch of one
+    (``(1,)`` arrays) after a step from ``state`` that leaves ``n0`` vehicles in lane 0: the
+    numbers of the batched code in :func:`step`, from Python scalars (a dozen numpy calls on
+    1-element arrays cost more than the arithmetic)."""
+    lane0 = params.lane0_reward * float(n0)
+    collision = float(params.collision_reward) if hit else 0.0
+    t_new = int(state.t[0]) + 1
+    terminated = n0 == 0 or (hit and bool(params.terminate_on_collision))
+    truncated = t_new >= int(state.t_max[0]) and not terminated
+    clear_time = state.clear_time
+    if n0 == 0 and math.isnan(clear_time[0]):
+        clear_time = np.array([float(t_new) * params.dt])
+    comps = {"lane0": np.array([lane0]), "collision": np.array([collision])}
+    reward = np.array([collision if hit else lane0])
+    return comps, reward, np.array([terminated]), np.array([truncated]), clear_time
 
 
 def _freeze(done: np.ndarray, old: State, new: State, res: StepResult):
@@ -275,6 +310,7 @@ def _freeze(done: np.ndarray, old: State, new: State, res: StepResult):
         instructed=res.instructed & live[:, None],
         terminated=old.terminated | (live & res.terminated),
         truncated=old.truncated | (live & res.truncated),
+        n_lane0=np.where(live, res.n_lane0, old.n_lane0),
     )
     return where(done, old, new), res
 

@@ -58,6 +58,17 @@ def lane0_leader(
     return lead_rear, v[rows, idx] * (lead_rear < np.inf)
 
 
+def lane0_leader_one(
+    x: np.ndarray, v: np.ndarray, length: np.ndarray, lane0: np.ndarray
+) -> tuple[float, float]:
+    """:func:`lane0_leader` of a batch of one (``(1, K)`` arrays) as Python floats, the same
+    numbers (``v * (rear < inf)`` is ``v`` or ``+0.0`` for a finite ``v >= 0``)."""
+    rear = np.where(lane0[0], x[0] - length[0], np.inf)
+    i = int(rear.argmin())
+    lead_rear = float(rear[i])
+    return lead_rear, (float(v[0, i]) if lead_rear < math.inf else 0.0)
+
+
 def emv_step(
     params: Params,
     emv_x: np.ndarray,

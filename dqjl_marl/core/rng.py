@@ -12,6 +12,9 @@ the SplitMix64 finaliser below is the standard way to build a keyed counter-base
 
 from __future__ import annotations
 
+import functools
+import math
+
 import numpy as np
 
 _GOLDEN = np.uint64(0x9E3779B97F4A7C15)
@@ -55,14 +58,54 @@ def mix64(x: np.ndarray) -> np.ndarray:
 
 _U64 = (1 << 64) - 1
 _FEW = 4  # up to this many numbers, bits() hashes in Python ints
+_SMALL = 8  # up to this many draws, normal() / uniform_open0() / geometric() use Python scalars
+_GOLDEN_INT, _M1_INT, _M2_INT = int(_GOLDEN), int(_M1), int(_M2)
 
 
 def _mix64_int(x: int) -> int:
     """:func:`mix64` of one Python int (the same bits, ~10x cheaper than on a numpy scalar)."""
-    z = (x + int(_GOLDEN)) & _U64
-    z = ((z ^ (z >> 30)) * int(_M1)) & _U64
-    z = ((z ^ (z >> 27)) * int(_M2)) & _U64
+    z = (x + _GOLDEN_INT) & _U64
+    z = ((z ^ (z >> 30)) * _M1_INT) & _U64
+    z = ((z ^ (z >> 27)) * _M2_INT) & _U64
     return z ^ (z >> 31)
+
+
+@functools.lru_cache(maxsize=1 << 16)
+def _counter_int(stream: int, step: int, slot: int) -> int:
+    """The key-independent half of :func:`bits` for one number (cached: the same ``(stream,
+    step, slot)`` recur in every episode)."""
+    return _mix64_int((stream << 40) | (step << 6) | slot)
+
+
+def _few(key, step, slot) -> bool:
+    """At most :data:`_FEW` numbers in each of ``key``, ``step`` and ``slot``."""
+    return np.size(key) <= _FEW and np.size(step) <= _FEW and np.size(slot) <= _FEW
+
+
+def _bits_ints(
+    key, stream, step, slot, limit: int = _FEW**3
+) -> tuple[list[int], tuple[int, ...]] | None:
+    """:func:`bits` of a handful of numbers as Python ints (flat, C order) and their shape;
+    ``None`` for more than ``limit`` numbers."""
+    if (
+        type(stream) is int
+        and type(key) is type(step) is type(slot) is np.ndarray
+        and key.ndim == 1
+        and key.shape == step.shape == slot.shape
+        and key.dtype == np.uint64
+        and step.dtype.kind in "iu"
+        and slot.dtype.kind in "iu"
+    ):
+        # the common case (one env's draws: three equal 1-d integer arrays): plain zips
+        if len(key) > limit:
+            return None
+        cols = zip(key.tolist(), step.tolist(), slot.tolist(), strict=True)
+        return [_mix64_int(k ^ _counter_int(stream, s, c)) for k, s, c in cols], key.shape
+    b = np.broadcast(np.asarray(key, dtype=np.uint64), stream, step, slot)
+    if b.size > limit:
+        return None
+    out = [_mix64_int(int(k) ^ _counter_int(int(a), int(s), int(c))) for k, a, s, c in b]
+    return out, b.shape
 
 
 def keys_from_seeds(seeds: np.ndarray | list[int] | int) -> np.ndarray:
@@ -86,14 +129,9 @@ def bits(
     """
     if isinstance(stream, int) and isinstance(step, int) and isinstance(slot, int):
         counter = np.uint64(_mix64_int((stream << 40) | (step << 6) | slot))
-    elif np.size(key) <= _FEW and np.size(step) <= _FEW and np.size(slot) <= _FEW:
+    elif _few(key, step, slot) and (small := _bits_ints(key, stream, step, slot)) is not None:
         # a handful of numbers (a step of one env): Python ints beat a dozen numpy calls
-        b = np.broadcast(np.asarray(key, dtype=np.uint64), stream, step, slot)
-        out = [
-            _mix64_int(int(k) ^ _mix64_int((int(a) << 40) | (int(s) << 6) | int(c)))
-            for k, a, s, c in b
-        ]
-        return np.array(out, dtype=np.uint64).reshape(b.shape)
+        return np.array(small[0], dtype=np.uint64).reshape(small[1])
     else:
         counter = mix64(
             (np.asarray(stream, dtype=np.uint64) << _STREAM_SHIFT)
@@ -122,12 +160,29 @@ def uniform(key, stream, step, slot) -> np.ndarray:
 
 def uniform_open0(key, stream, step, slot) -> np.ndarray:
     """Uniform floats in (0, 1] (safe for ``log``)."""
+    small = _bits_ints(key, stream, step, slot, _SMALL)
+    if small is not None:
+        h, shape = small
+        # the same IEEE operations as below, in Python floats (exact int -> float: 53 bits)
+        u = [(float(x >> 11) + 1.0) * (1.0 / 9007199254740992.0) for x in h]
+        return np.array(u).reshape(shape)
     h = bits(key, stream, step, slot) >> _S11
     return (h.astype(np.float64) + 1.0) * (1.0 / 9007199254740992.0)
 
 
 def normal(key, stream, step, slot) -> np.ndarray:
     """Standard normal draws (Box-Muller on the two 32-bit halves of one hash)."""
+    small = _bits_ints(key, stream, step, slot, _SMALL)
+    if small is not None:
+        # :func:`to_normal` with its exact IEEE steps in Python floats; only log and cos stay
+        # numpy ufuncs on arrays of the same shape (their SIMD loops may round unlike libm's)
+        h, shape = small
+        u1 = np.array([(float(x >> 32) + 1.0) * (1.0 / 4294967296.0) for x in h]).reshape(shape)
+        u2 = [float(x & 0xFFFFFFFF) * (1.0 / 4294967296.0) for x in h]
+        angle = np.array([2.0 * np.pi * u for u in u2]).reshape(shape)
+        logs, coss = np.log(u1).ravel().tolist(), np.cos(angle).ravel().tolist()
+        out = [math.sqrt(-2.0 * lg) * c for lg, c in zip(logs, coss, strict=True)]
+        return np.array(out).reshape(shape)
     return to_normal(bits(key, stream, step, slot))
 
 
@@ -136,5 +191,16 @@ def geometric(key, stream, step, slot, p: float) -> np.ndarray:
     if p >= 1.0:
         return np.ones(np.broadcast(key, step, slot).shape, dtype=np.int32)
     u = uniform_open0(key, stream, step, slot)
+    if u.size <= _SMALL:
+        # np.ceil and np.maximum in Python floats (both exact); the division is IEEE either way
+        c = _log1m(p)
+        r = [float(max(math.ceil(lg / c), 1)) for lg in np.log(u).ravel().tolist()]
+        return np.array(r).reshape(u.shape).astype(np.int32)
     r = np.ceil(np.log(u) / np.log1p(-p))
     return np.maximum(r, 1.0).astype(np.int32)
+
+
+@functools.lru_cache(maxsize=16)
+def _log1m(p: float) -> float:
+    """``np.log1p(-p)`` (cached: it is the same for every draw of a scenario family)."""
+    return float(np.log1p(-p))

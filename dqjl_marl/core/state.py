@@ -184,4 +184,4 @@ def sort_keys(x: np.ndarray, lane: np.ndarray, active: np.ndarray, road_length: 
 
 def sort_order(x: np.ndarray, lane: np.ndarray, active: np.ndarray, road_length: float):
     """Slots sorted by (lane, x) ascending, inactive last: the neighbour-lookup permutation."""
-    return np.argsort(sort_keys(x, lane, active, road_length), axis=1, kind="stable")
+    return sort_keys(x, lane, active, road_length).argsort(axis=1, kind="stable")

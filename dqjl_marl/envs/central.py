@@ -342,7 +342,7 @@ class CentralEnv(RoadRendering, gym.Env):
             "invalid_action": invalid,
             "reward_lane0": float(comps["lane0"][0]),
             "reward_collision": float(comps["collision"][0]),
-            "n_lane0": int(state.n_lane0[0]),
+            "n_lane0": int(res.n_lane0[0]),
             "t": int(state.t[0]),
         }
         if terminated or truncated:
