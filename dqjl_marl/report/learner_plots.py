@@ -7,12 +7,13 @@ no backend is switched); every figure is written atomically.
 
 from __future__ import annotations
 
-import os
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
 import numpy as np
+
+from dqjl_marl.report.plots import _save  # one atomic PNG writer for every report figure
 
 CURVE_PANELS = (("return", "return"), ("clear_time", "clear time [s]"),
                 ("collided", "collision rate"))
@@ -20,15 +21,6 @@ RHO_PANELS = (("emv_passing_time", "EMV passing time [s]"),
               ("emv_reduction_vs_siren", "reduction vs siren [%]"),
               ("collision_rate", "collision rate"), ("return", "return"))
 REFERENCE_STYLE = {"siren": dict(color="k", ls="--"), "none": dict(color="0.5", ls=":")}
-
-
-def _save(fig, path: str | Path, dpi: int = 90) -> Path:
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.stem}.tmp{os.getpid()}.png")
-    fig.savefig(tmp, dpi=dpi)
-    os.replace(tmp, path)
-    return path
 
 
 def learning_curves_figure(bands: Mapping[str, Mapping[str, Mapping[str, np.ndarray] | None]],

@@ -203,6 +203,8 @@ class CentralDQNTrainer:
         resume: continue from ``run_dir/checkpoints/last.pt``.
     """
 
+    CHECKPOINT_FORMAT = ckpt.FORMAT
+
     def __init__(self, cfg: TrainConfig, run_dir: Path | None = None, resume: bool = False):
         self.cfg = cfg
         torch.set_num_threads(cfg.threads)
@@ -266,23 +268,34 @@ class CentralDQNTrainer:
     def run(self) -> dict[str, Any]:
         """Train until ``cfg.episodes`` episodes have finished; then evaluate and plot."""
         cfg = self.cfg
+
+        def postfix() -> dict[str, str]:
+            return {"ret100": f"{np.mean(self.recent):.0f}",
+                    "eps": f"{epsilon_at(cfg, self.env_steps):.3f}"}
+
+        return self._train_loop(self._collect_and_update, f"{cfg.recipe}_{cfg.variant}",
+                                postfix)
+
+    def _train_loop(self, step: Any, desc: str, postfix: Any) -> dict[str, Any]:
+        """Call ``step()`` until ``cfg.episodes`` episodes have finished, with the tqdm bar,
+        the periodic and the Ctrl-C checkpoints; then :meth:`finish`. Shared by the
+        multi-agent trainer (``train/marl.py``), which has the same counters."""
+        cfg = self.cfg
         bar = None
         if cfg.progress:
             from tqdm import tqdm
 
             bar = tqdm(total=cfg.episodes, initial=min(self.episodes_done, cfg.episodes),
-                       desc=f"{cfg.recipe}_{cfg.variant} s{cfg.seed}", unit="ep",
-                       mininterval=1.0)
+                       desc=f"{desc} s{cfg.seed}", unit="ep", mininterval=1.0)
         old_handler = self._install_sigint()
         self._t0 = time.perf_counter()
         next_ckpt = (self.episodes_done // cfg.checkpoint_every + 1) * cfg.checkpoint_every
         try:
             while self.episodes_done < cfg.episodes:
                 n_before = self.episodes_done
-                self._collect_and_update()
+                step()
                 if bar is not None and self.episodes_done != n_before:
-                    bar.set_postfix(ret100=f"{np.mean(self.recent):.0f}",
-                                    eps=f"{epsilon_at(cfg, self.env_steps):.3f}", refresh=False)
+                    bar.set_postfix(postfix(), refresh=False)
                     bar.update(min(self.episodes_done, cfg.episodes) - min(n_before, cfg.episodes))
                 if self.episodes_done >= next_ckpt and self.episodes_done < cfg.episodes:
                     self._tick()
@@ -395,7 +408,7 @@ class CentralDQNTrainer:
         improved = score > self.best_score
         if improved:
             self.best_score = score
-        ckpt.save(last, self._payload(offset))
+        ckpt.save(last, self._payload(offset), self.CHECKPOINT_FORMAT)
         if improved or not (self.ckpt_dir / "best.pt").exists():
             ckpt.copy(last, self.ckpt_dir / "best.pt")
 

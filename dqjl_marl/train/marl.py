@@ -50,7 +50,6 @@ from dqjl_marl.train import checkpoint as ckpt
 from dqjl_marl.train.central_dqn import (
     CentralDQNTrainer,
     MetricsLog,
-    TrainingInterrupted,
     default_run_dir,
     scenario_params,
     write_text_atomic,
@@ -492,42 +491,14 @@ class MarlTrainer:
     # --- loop -------------------------------------------------------------------------------
     def run(self) -> dict[str, Any]:
         """Train until ``cfg.episodes`` episodes have finished; then evaluate and plot."""
-        cfg = self.cfg
-        bar = None
-        if cfg.progress:
-            from tqdm import tqdm
+        step = self._value_episode if self.cfg.value_based else self._ppo_batch
+        return self._train_loop(step, f"{self.cfg.recipe}_{self.cfg.learner}",
+                                lambda: {"ret100": f"{np.mean(self.recent):.0f}"})
 
-            bar = tqdm(total=cfg.episodes, initial=min(self.episodes_done, cfg.episodes),
-                       desc=f"{cfg.recipe}_{cfg.learner} s{cfg.seed}", unit="ep",
-                       mininterval=1.0)
-        old_handler = self._install_sigint()
-        self._t0 = time.perf_counter()
-        next_ckpt = (self.episodes_done // cfg.checkpoint_every + 1) * cfg.checkpoint_every
-        step = self._value_episode if cfg.value_based else self._ppo_batch
-        try:
-            while self.episodes_done < cfg.episodes:
-                n_before = self.episodes_done
-                step()
-                if bar is not None:
-                    bar.set_postfix(ret100=f"{np.mean(self.recent):.0f}", refresh=False)
-                    bar.update(min(self.episodes_done, cfg.episodes) - min(n_before, cfg.episodes))
-                if self.episodes_done >= next_ckpt and self.episodes_done < cfg.episodes:
-                    self._tick()
-                    self.save_checkpoint()
-                    next_ckpt = (self.episodes_done // cfg.checkpoint_every + 1) * \
-                        cfg.checkpoint_every
-                if self._stop:
-                    self._tick()
-                    self.save_checkpoint()
-                    raise TrainingInterrupted(self.run_dir)
-            self._tick()
-            self.save_checkpoint()
-        finally:
-            if bar is not None:
-                bar.close()
-            self._restore_sigint(old_handler)
-            self.log.flush()
-        return self.finish()
+    # the same loop and checkpoint writer as the centralized trainer (same counters)
+    _train_loop = CentralDQNTrainer._train_loop
+    save_checkpoint = CentralDQNTrainer.save_checkpoint
+    CHECKPOINT_FORMAT = ckpt.MARL_FORMAT
 
     # --- checkpoints ------------------------------------------------------------------------
     def _payload(self, metrics_offset: int) -> dict[str, Any]:
@@ -548,18 +519,6 @@ class MarlTrainer:
             },
             "metrics_offset": metrics_offset,
         }
-
-    def save_checkpoint(self) -> None:
-        """Write ``last`` (and ``best`` when the recent training score improved)."""
-        offset = self.log.flush()
-        last = self.ckpt_dir / "last.pt"
-        score = float(np.mean(self.recent)) if self.recent else -math.inf
-        improved = score > self.best_score
-        if improved:
-            self.best_score = score
-        ckpt.save(last, self._payload(offset), ckpt.MARL_FORMAT)
-        if improved or not (self.ckpt_dir / "best.pt").exists():
-            ckpt.copy(last, self.ckpt_dir / "best.pt")
 
     def _restore(self, data: dict[str, Any]) -> int:
         try:
