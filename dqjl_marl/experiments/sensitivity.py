@@ -78,6 +78,14 @@ class _Task:
     errors: list[str] = field(default_factory=list)
 
 
+def _failed_row(item: dict[str, Any], task: _Task) -> dict[str, Any]:
+    """The episodes.csv row of an episode that failed its last attempt (both executors)."""
+    row = {c: item[c] for c in KEY_COLS if c != "system"}
+    row.update(system=task.system, status="failed", attempts=task.attempt,
+               error=" | ".join(task.errors)[:500], emv_passing_time="nan")
+    return row
+
+
 # --------------------------------------------------------------------------------------------
 # Worker process
 # --------------------------------------------------------------------------------------------
@@ -369,11 +377,7 @@ def run_study(
         if task.attempt <= retries:
             queue.appendleft(_Task(task.index, task.system, task.attempt + 1, task.errors))
             return
-        it = items[task.index]
-        row = {c: it[c] for c in KEY_COLS if c != "system"}
-        row.update(system=task.system, status="failed", attempts=task.attempt,
-                   error=" | ".join(task.errors)[:500], emv_passing_time="nan")
-        writer.write(row)
+        writer.write(_failed_row(items[task.index], task))
         if bar is not None:
             bar.update(1)
 
@@ -464,10 +468,7 @@ def _run_with_executor(executor: Any, wspec: dict[str, Any], queue: deque, repla
                         again.append(_Task(task.index, task.system, task.attempt + 1,
                                            task.errors))
                         continue
-                    it = items[task.index]
-                    res = {c: it[c] for c in KEY_COLS if c != "system"}
-                    res.update(system=task.system, status="failed", attempts=task.attempt,
-                               error=" | ".join(task.errors)[:500], emv_passing_time="nan")
+                    res = _failed_row(items[task.index], task)
                 writer.write(res)
                 if bar is not None:
                     bar.update(1)

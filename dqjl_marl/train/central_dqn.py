@@ -413,14 +413,10 @@ class CentralDQNTrainer:
             ckpt.copy(last, self.ckpt_dir / "best.pt")
 
     def _restore(self, data: dict[str, Any]) -> int:
+        """Load a checkpoint; returns the ``metrics.csv`` byte offset it was written at.
+        Shared with the multi-agent trainer, which has its own :meth:`_restore_learner`."""
         try:
-            self.model.load_state_dict(data["model"])
-            self.updater.load_state_dict(data["updater"])
-            self.buffer.load_state_dict(data["buffer"])
-            self.state = State(**data["env_state"])
-            self.reset_rng.bit_generator.state = data["rng"]["reset"]
-            self.explore_rng.bit_generator.state = data["rng"]["explore"]
-            torch.set_rng_state(data["rng"]["torch"])
+            self._restore_learner(data)
             c = data["counters"]
             self.env_steps, self.episodes_done = int(c["env_steps"]), int(c["episodes_done"])
             self.loss_sum, self.loss_n = float(c["loss_sum"]), int(c["loss_n"])
@@ -438,6 +434,16 @@ class CentralDQNTrainer:
                 f"{metrics} is missing or shorter than the checkpoint expects ({offset} bytes)"
             )
         return offset
+
+    def _restore_learner(self, data: dict[str, Any]) -> None:
+        """Model, updater, replay, env state and random generators of a checkpoint."""
+        self.model.load_state_dict(data["model"])
+        self.updater.load_state_dict(data["updater"])
+        self.buffer.load_state_dict(data["buffer"])
+        self.state = State(**data["env_state"])
+        self.reset_rng.bit_generator.state = data["rng"]["reset"]
+        self.explore_rng.bit_generator.state = data["rng"]["explore"]
+        torch.set_rng_state(data["rng"]["torch"])
 
     # --- the end ----------------------------------------------------------------------------
     def finish(self) -> dict[str, Any]:

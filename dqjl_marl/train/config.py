@@ -6,6 +6,7 @@ file); ``key=value`` overrides on the command line are validated the same way.
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Literal
@@ -20,6 +21,15 @@ from dqjl_marl.config import (
 )
 
 LoggerName = Literal["csv", "tensorboard"]
+
+
+def check_env_overrides(value: Any, key: str = "env_overrides") -> None:
+    """``env_overrides`` must be a mapping of scenario parameter names to values."""
+    if not isinstance(value, Mapping) or not all(isinstance(k, str) for k in value):
+        raise ConfigError(
+            f"config key {key!r} = {value!r} is invalid; valid: a mapping of scenario "
+            "parameter overrides, e.g. {rho: 0.5} (or {})"
+        )
 
 
 @dataclass(frozen=True)
@@ -86,8 +96,6 @@ class TrainConfig:
 
     def __post_init__(self) -> None:
         need = field_checker(self)
-        from dqjl_marl.train.marl_config import check_env_overrides
-
         check_env_overrides(self.env_overrides)
 
         need(self.episodes >= 1, "episodes", ">= 1")

@@ -520,35 +520,20 @@ class MarlTrainer:
             "metrics_offset": metrics_offset,
         }
 
-    def _restore(self, data: dict[str, Any]) -> int:
-        try:
-            self.loss.load_state_dict(data["loss"])
-            self.models["net"].load_state_dict(data["policy"])
-            self.optim.load_state_dict(data["optim"])
-            if self.target is not None:
-                self.target.counter = int(data["target_counter"])
-            if self.buffer is not None:
-                self.buffer.load_state_dict(data["buffer"])
-            self.episode_rng.bit_generator.state = data["rng"]["episode"]
-            torch.set_rng_state(data["rng"]["torch"])
-            c = data["counters"]
-            self.env_steps, self.episodes_done = int(c["env_steps"]), int(c["episodes_done"])
-            self.n_updates = int(c["n_updates"])
-            self.loss_sum, self.loss_n = float(c["loss_sum"]), int(c["loss_n"])
-            self.recent.extend(c["recent"])
-            self.best_score, self.wall_s = float(c["best_score"]), float(c["wall_s"])
-            offset = int(data["metrics_offset"])
-        except (KeyError, RuntimeError, TypeError, ValueError) as exc:
-            raise ckpt.CheckpointError(
-                f"checkpoint in {self.ckpt_dir} does not match this run's config or is "
-                f"incomplete ({type(exc).__name__}: {exc})"
-            ) from None
-        metrics = self.run_dir / "metrics.csv"
-        if not metrics.is_file() or metrics.stat().st_size < offset:
-            raise ckpt.CheckpointError(
-                f"{metrics} is missing or shorter than the checkpoint expects ({offset} bytes)"
-            )
-        return offset
+    _restore = CentralDQNTrainer._restore
+
+    def _restore_learner(self, data: dict[str, Any]) -> None:
+        """Networks, loss (target nets), optimiser, replay and random generators."""
+        self.loss.load_state_dict(data["loss"])
+        self.models["net"].load_state_dict(data["policy"])
+        self.optim.load_state_dict(data["optim"])
+        if self.target is not None:
+            self.target.counter = int(data["target_counter"])
+        if self.buffer is not None:
+            self.buffer.load_state_dict(data["buffer"])
+        self.episode_rng.bit_generator.state = data["rng"]["episode"]
+        torch.set_rng_state(data["rng"]["torch"])
+        self.n_updates = int(data["counters"]["n_updates"])
 
     # --- the end ----------------------------------------------------------------------------
     def finish(self) -> dict[str, Any]:

@@ -14,20 +14,12 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Literal
 
-from dqjl_marl.config import ConfigError, field_checker, from_mapping, override, read_yaml
+from dqjl_marl.config import field_checker, from_mapping, override, read_yaml
+from dqjl_marl.train.config import check_env_overrides
 
 LearnerName = Literal["iql", "vdn", "qmix", "mappo", "ippo"]
 VALUE_LEARNERS = ("iql", "vdn", "qmix")
 PPO_LEARNERS = ("mappo", "ippo")
-
-
-def check_env_overrides(value: Any, key: str = "env_overrides") -> None:
-    """``env_overrides`` must be a mapping of scenario parameter names to values."""
-    if not isinstance(value, Mapping) or not all(isinstance(k, str) for k in value):
-        raise ConfigError(
-            f"config key {key!r} = {value!r} is invalid; valid: a mapping of scenario "
-            "parameter overrides, e.g. {rho: 0.5} (or {})"
-        )
 
 
 @dataclass(frozen=True)
