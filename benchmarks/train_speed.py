@@ -93,6 +93,8 @@ def main(argv: list[str] | None = None) -> dict:
     ap.add_argument("--fast-max-episodes", type=int, default=3000)
     ap.add_argument("--eval-episodes", type=int, default=200, help="held-out scenarios scored")
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--threads", type=int, default=1,
+                    help="torch threads of the paper-recipe runs (the recipes say 1)")
     ap.add_argument("--out", type=Path, default=None, help="write the results as JSON here")
     ap.add_argument("--keep", action="store_true", help="keep the temporary run folders")
     ap.add_argument("--learners", default=None,
@@ -115,10 +117,12 @@ def main(argv: list[str] | None = None) -> dict:
     from dqjl_marl.train.central_dqn import resume
 
     work = Path(tempfile.mkdtemp(prefix="dqjl-train-speed-"))
-    res: dict = {"episodes": args.episodes, "paper_reference_s_per_2000": 150.0, "paper": {}}
+    res: dict = {"episodes": args.episodes, "paper_reference_s_per_2000": 150.0,
+                 "threads": args.threads, "paper": {}}
     # 1. paper recipe per variant
     for v in args.variants.split(","):
-        s = _train("paper", v, work, {"episodes": args.episodes, "seed": args.seed})
+        s = _train("paper", v, work, {"episodes": args.episodes, "seed": args.seed,
+                                      "threads": args.threads})
         res["paper"][v] = {
             "wall_s": s["wall_s"], "env_steps": s["env_steps"], "updates": s["updates"],
             "wall_s_per_2000_episodes": s["wall_s"] * 2000 / max(s["episodes"], 1),

@@ -1,9 +1,9 @@
-"""A uniform replay buffer of preallocated torch tensors.
+"""A uniform replay buffer of a preallocated torch table.
 
 TorchRL's ``ReplayBuffer(LazyTensorStorage)`` does the same job, but building and indexing
-tensordicts costs ~0.1-0.2 ms per add/sample here, which is most of the paper recipe's budget of
-~1 ms per env step; this buffer writes and gathers plain tensors. Sampling uses its own seeded
-``torch.Generator``, saved in checkpoints, so resumed runs draw the same batches.
+tensordicts costs ~0.1-0.2 ms per add/sample here, a large part of the paper recipe's budget of
+~0.75 ms per env step; this buffer writes and gathers rows of one plain tensor. Sampling uses its
+own seeded ``torch.Generator``, saved in checkpoints, so resumed runs draw the same batches.
 """
 
 from __future__ import annotations
@@ -17,6 +17,10 @@ import torch
 class ReplayBuffer:
     """Circular buffer of ``(obs, action, reward, next_obs, next_mask, terminated)``.
 
+    All fields of a transition are one row of a single float32 table (actions, flags and mask
+    bits are small integers, exact in float32), so adding is one row write and sampling one
+    ``index_select``; the fields are column slices of the sampled rows.
+
     Args:
         capacity: number of transitions kept.
         obs_shape: shape of one observation, ``(K, 6)``.
@@ -26,12 +30,16 @@ class ReplayBuffer:
 
     def __init__(self, capacity: int, obs_shape: tuple[int, ...], n_actions: int, seed: int):
         self.capacity = int(capacity)
-        self.obs = torch.zeros((capacity, *obs_shape), dtype=torch.float32)
-        self.next_obs = torch.zeros((capacity, *obs_shape), dtype=torch.float32)
-        self.action = torch.zeros(capacity, dtype=torch.int64)
-        self.reward = torch.zeros(capacity, dtype=torch.float32)
-        self.terminated = torch.zeros(capacity, dtype=torch.float32)
-        self.next_mask = torch.zeros((capacity, n_actions), dtype=torch.bool)
+        self.obs_shape = tuple(obs_shape)
+        self.n_actions = int(n_actions)
+        d = int(np.prod(obs_shape))
+        # columns: obs | next_obs | next_mask | action | reward | terminated
+        self._cols = {
+            "obs": slice(0, d), "next_obs": slice(d, 2 * d),
+            "next_mask": slice(2 * d, 2 * d + n_actions),
+        }
+        self._a, self._r, self._t = 2 * d + n_actions, 2 * d + n_actions + 1, 2 * d + n_actions + 2
+        self.data = torch.zeros((capacity, self._t + 1), dtype=torch.float32)
         self.pos = 0
         self.size = 0
         self.generator = torch.Generator().manual_seed(int(seed))
@@ -42,33 +50,43 @@ class ReplayBuffer:
     def add(self, obs, action, reward, next_obs, next_mask, terminated) -> None:
         """Append a batch of ``B`` transitions (numpy arrays with leading ``B``)."""
         n = len(action)
-        idx = (self.pos + np.arange(n)) % self.capacity
-        ti = torch.from_numpy(idx)
-        self.obs[ti] = torch.from_numpy(obs)
-        self.next_obs[ti] = torch.from_numpy(next_obs)
-        self.action[ti] = torch.from_numpy(np.asarray(action, dtype=np.int64))
-        self.reward[ti] = torch.from_numpy(np.asarray(reward, dtype=np.float32))
-        self.terminated[ti] = torch.from_numpy(np.asarray(terminated, dtype=np.float32))
-        self.next_mask[ti] = torch.from_numpy(next_mask)
+        rows = np.concatenate([
+            obs.reshape(n, -1), next_obs.reshape(n, -1), next_mask,
+            np.asarray(action).reshape(n, 1), np.asarray(reward).reshape(n, 1),
+            np.asarray(terminated).reshape(n, 1),
+        ], axis=1, dtype=np.float32)
+        if self.pos + n <= self.capacity:
+            self.data[self.pos:self.pos + n] = torch.from_numpy(rows)
+        else:
+            idx = (self.pos + np.arange(n)) % self.capacity
+            self.data[torch.from_numpy(idx)] = torch.from_numpy(rows)
         self.pos = int((self.pos + n) % self.capacity)
         self.size = min(self.size + n, self.capacity)
+
+    def _fields(self, rows: torch.Tensor) -> dict[str, torch.Tensor]:
+        n = rows.shape[0]
+        c = self._cols
+        return {
+            "obs": rows[:, c["obs"]].reshape(n, *self.obs_shape),
+            "action": rows[:, self._a].long(),
+            "reward": rows[:, self._r],
+            "next_obs": rows[:, c["next_obs"]].reshape(n, *self.obs_shape),
+            "next_mask": rows[:, c["next_mask"]].bool(),
+            "terminated": rows[:, self._t],
+        }
 
     def sample(self, batch_size: int) -> dict[str, torch.Tensor]:
         """A uniform batch (with replacement) as a dict of tensors."""
         i = torch.randint(self.size, (batch_size,), generator=self.generator)
-        return {
-            "obs": self.obs[i],
-            "action": self.action[i],
-            "reward": self.reward[i],
-            "next_obs": self.next_obs[i],
-            "next_mask": self.next_mask[i],
-            "terminated": self.terminated[i],
-        }
+        return self._fields(self.data.index_select(0, i))
 
     _FIELDS = ("obs", "next_obs", "action", "reward", "terminated", "next_mask")
 
     def state_dict(self) -> dict[str, Any]:
-        out: dict[str, Any] = {f: getattr(self, f)[: self.size].clone() for f in self._FIELDS}
+        # The checkpoint keeps one tensor per field (its dtype), as before the single table.
+        f = self._fields(self.data[: self.size])
+        out: dict[str, Any] = {k: f[k].clone() for k in self._FIELDS}
+        out["terminated"] = out["terminated"].float()
         out.update(pos=self.pos, size=self.size, capacity=self.capacity,
                    generator=self.generator.get_state())
         return out
@@ -80,7 +98,11 @@ class ReplayBuffer:
                 f"config's buffer_size {self.capacity}"
             )
         n = int(sd["size"])
-        for f in self._FIELDS:
-            getattr(self, f)[:n] = sd[f]
+        rows = self.data[:n]
+        for k in ("obs", "next_obs", "next_mask"):
+            rows[:, self._cols[k]] = sd[k].reshape(n, -1).float()
+        rows[:, self._a] = sd["action"].float()
+        rows[:, self._r] = sd["reward"].float()
+        rows[:, self._t] = sd["terminated"].float()
         self.pos, self.size = int(sd["pos"]), n
         self.generator.set_state(sd["generator"])

@@ -79,30 +79,45 @@ def epsilon_at(cfg: TrainConfig, env_steps: int) -> float:
     return cfg.eps_start + (cfg.eps_end - cfg.eps_start) * frac
 
 
-def greedy_actions(model: torch.nn.Module, obs: np.ndarray, mask: np.ndarray) -> np.ndarray:
-    """Masked argmax of the action values, ``(B,)`` int64."""
+def greedy_actions(model: Any, obs: np.ndarray, mask: np.ndarray) -> np.ndarray:
+    """Masked argmax of the action values, ``(B,)`` int64. ``model``: the Q-network, or any
+    function of a ``(B, K, 6)`` observation tensor to ``(B, K + 1)`` action values."""
     with torch.no_grad():
         q = model(torch.from_numpy(obs))
         return masked_values(q, torch.from_numpy(mask)).argmax(-1).numpy()
 
 
-def random_valid_actions(rng: np.random.Generator, mask: np.ndarray) -> np.ndarray:
-    """One uniformly random valid action per row of ``mask`` ``(B, A)``."""
+def random_valid_actions(
+    rng: np.random.Generator, mask: np.ndarray, u: np.ndarray | None = None
+) -> np.ndarray:
+    """One uniformly random valid action per row of ``mask`` ``(B, A)`` (``u``: the ``B``
+    uniform draws to use, drawn from ``rng`` when not given)."""
     n_valid = mask.sum(axis=1)
-    pick = np.minimum((rng.random(len(mask)) * n_valid).astype(np.int64), n_valid - 1)
+    if u is None:
+        u = rng.random(len(mask))
+    pick = np.minimum((u * n_valid).astype(np.int64), n_valid - 1)
     csum = np.cumsum(mask, axis=1)
     return (csum <= pick[:, None]).sum(axis=1)
 
 
 def explore(
-    model: torch.nn.Module, obs: np.ndarray, mask: np.ndarray, eps: float,
-    rng: np.random.Generator,
+    model: Any, obs: np.ndarray, mask: np.ndarray, eps: float, rng: np.random.Generator,
 ) -> np.ndarray:
-    """Epsilon-greedy over valid actions (masked actions are never chosen)."""
-    greedy = greedy_actions(model, obs, mask)
-    u = rng.random(len(mask))
-    rand = random_valid_actions(rng, mask)
-    return np.where(u < eps, rand, greedy)
+    """Epsilon-greedy over valid actions (masked actions are never chosen).
+
+    Draws ``2B`` uniforms per call whatever happens (the explore coin, then the pick), so the
+    stream does not depend on the network; the random pick is computed only for rows that
+    explore and the greedy pass only when some row does not.
+    """
+    b = len(mask)
+    u = rng.random(2 * b)  # == rng.random(b) then rng.random(b)
+    explores = u[:b] < eps
+    if not explores.any():
+        return greedy_actions(model, obs, mask)
+    rand = random_valid_actions(rng, mask, u[b:])
+    if explores.all():
+        return rand
+    return np.where(explores, rand, greedy_actions(model, obs, mask))
 
 
 def default_run_dir(cfg: TrainConfig, params: Params) -> Path:
@@ -221,6 +236,8 @@ class CentralDQNTrainer:
 
         # loss (+ target network, optimizer) -------------------------------------------------
         self.updater = make_updater(self.model, cfg)
+        # The acting network's values: the updater's module-free forward where it has one.
+        self.q_values = getattr(self.updater, "q_values", self.model)
 
         # buffer --------------------------------------------------------------------------------
         self.buffer = ReplayBuffer(
@@ -230,6 +247,7 @@ class CentralDQNTrainer:
 
         # collector: epsilon-greedy over valid actions ----------------------------------------
         self.explore_rng = np.random.default_rng([cfg.seed, 1])
+        self._obs: tuple[np.ndarray, np.ndarray] | None = None  # (obs, mask) of self.state
 
         # counters ------------------------------------------------------------------------------
         self.env_steps = 0
@@ -329,12 +347,14 @@ class CentralDQNTrainer:
         cfg, p = self.cfg, self.params
         t_collect = time.perf_counter()
         s = self.state
-        obs, mask = core.observation.central(s), core.observation.action_mask(s)
+        if self._obs is None:
+            self._obs = core.observation.central(s), core.observation.action_mask(s)
+        obs, mask = self._obs
         eps = epsilon_at(cfg, self.env_steps)
-        actions = explore(self.model, obs, mask, eps, self.explore_rng)
+        actions = explore(self.q_values, obs, mask, eps, self.explore_rng)
         s2, res = core.step(s, core.central_instructions(s, actions), p)
-        self.buffer.add(obs, actions, res.reward, core.observation.central(s2),
-                        core.observation.action_mask(s2), res.terminated)
+        obs2, mask2 = core.observation.central(s2), core.observation.action_mask(s2)
+        self.buffer.add(obs, actions, res.reward, obs2, mask2, res.terminated)
         self.env_steps += cfg.num_envs
         done = s2.done
         if done.any():
@@ -346,7 +366,8 @@ class CentralDQNTrainer:
                 self.log.episode(self.episodes_done, self.env_steps, self.updater.n_updates,
                                  m, eps, self._wall())
             s2 = core.where(done, self._fresh_states(), s2)
-        self.state = s2
+            obs2, mask2 = core.observation.central(s2), core.observation.action_mask(s2)
+        self.state, self._obs = s2, (obs2, mask2)
         t_update = time.perf_counter()
         self.collect_s += t_update - t_collect
         if self.env_steps >= cfg.learning_starts:
@@ -441,6 +462,7 @@ class CentralDQNTrainer:
         self.updater.load_state_dict(data["updater"])
         self.buffer.load_state_dict(data["buffer"])
         self.state = State(**data["env_state"])
+        self._obs = None
         self.reset_rng.bit_generator.state = data["rng"]["reset"]
         self.explore_rng.bit_generator.state = data["rng"]["explore"]
         torch.set_rng_state(data["rng"]["torch"])

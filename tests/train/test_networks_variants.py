@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import copy
 import dataclasses
 
 import numpy as np
@@ -132,3 +133,47 @@ def test_fast_update_equals_torchrl_dqnloss(variant, loss):
         assert l1 == pytest.approx(l2, rel=1e-5, abs=1e-6)
     for p1, p2 in zip(m1.parameters(), m2.parameters(), strict=True):
         assert torch.allclose(p1, p2, atol=1e-6)
+
+
+@pytest.mark.parametrize("variant", ["ddqn", "d3qn"])
+def test_fast_update_with_grad_clip_equals_torchrl(variant):
+    cfg = dataclasses.replace(load_config("paper_ddqn"), variant=variant, grad_clip=0.5,
+                              target_update=3)
+    cls = get_variant(variant).network
+    torch.manual_seed(1)
+    m1, m2 = cls(PARAMS), cls(PARAMS)
+    m2.load_state_dict(m1.state_dict())
+    u1, u2 = FastUpdater(m1, cfg), TorchRLUpdater(m2, cfg)
+    for step in range(6):
+        b = _batch(seed=10 + step)
+        assert u1.update(b) == pytest.approx(u2.update(b), rel=1e-5, abs=1e-6)
+    for p1, p2 in zip(m1.parameters(), m2.parameters(), strict=True):
+        assert torch.allclose(p1, p2, atol=1e-6)
+    # after a checkpoint round trip the fast path goes on with the same numbers
+    m3 = cls(PARAMS)
+    m3.load_state_dict(m1.state_dict())
+    u3 = FastUpdater(m3, cfg)
+    u3.load_state_dict(copy.deepcopy(u1.state_dict()))  # as through a checkpoint file
+    b = _batch(seed=30)
+    assert u3.update(b) == u1.update(b)
+    for p1, p3 in zip(m1.parameters(), m3.parameters(), strict=True):
+        assert torch.equal(p1, p3)
+
+
+def test_fast_update_adam_kernel_equals_the_optimizer_step():
+    """The direct fused-Adam call gives exactly Adam.step()'s parameters and state."""
+    cfg = dataclasses.replace(load_config("paper_ddqn"), target_update=2)
+    torch.manual_seed(2)
+    m1, m2 = QNetwork(PARAMS), QNetwork(PARAMS)
+    m2.load_state_dict(m1.state_dict())
+    u1, u2 = FastUpdater(m1, cfg), FastUpdater(m2, cfg)
+    for step in range(5):
+        b = _batch(seed=40 + step)
+        u2._adam = None  # forces optimizer.step()
+        assert u1.update(b) == u2.update(b)
+    for p1, p2 in zip(m1.parameters(), m2.parameters(), strict=True):
+        assert torch.equal(p1, p2)
+    s1, s2 = u1.optimizer.state_dict()["state"], u2.optimizer.state_dict()["state"]
+    for k in s1:
+        for f in ("step", "exp_avg", "exp_avg_sq"):
+            assert torch.equal(s1[k][f], s2[k][f])
