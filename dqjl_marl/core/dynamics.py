@@ -17,7 +17,9 @@ import numpy as np
 
 from dqjl_marl.core import rng
 from dqjl_marl.core.emv import (
+    emv_constants,
     emv_step,
+    emv_step_floats,
     emv_step_one,
     idm_acceleration,
     lane0_leader,
@@ -27,7 +29,7 @@ from dqjl_marl.core.emv import (
 )
 from dqjl_marl.core.params import Params
 from dqjl_marl.core.reward import combine, components
-from dqjl_marl.core.state import State, make_state, sort_order, take, where
+from dqjl_marl.core.state import State, _new, sort_order, take, where
 
 
 @dataclass(frozen=True)
@@ -91,9 +93,14 @@ def collisions(order: np.ndarray, x, length, lane, active, d: float):
     xs, rears = x.ravel().take(flat), (x - length).ravel().take(flat)
     ys, acts = lane.ravel().take(flat), active.ravel().take(flat)
     pair = acts[:, :-1] & acts[:, 1:] & (ys[:, :-1] == ys[:, 1:]) & (xs[:, :-1] + d > rears[:, 1:])
-    hit = pair.any(axis=1)
+    if B == 1:  # (ndarray.any with an axis costs ~4 plain ufunc calls)
+        n_hit = np.count_nonzero(pair)
+        hit = np.array([n_hit > 0])
+    else:
+        hit = pair.any(axis=1)
+        n_hit = np.count_nonzero(hit)
     crashed = None
-    if np.count_nonzero(hit):
+    if n_hit:
         h = np.nonzero(hit)[0]
         reach, rear_h, ys_h, acts_h = xs[h] + d, rears[h], ys[h], acts[h]
         crashed_s = np.zeros(reach.shape, dtype=bool)
@@ -136,23 +143,34 @@ def step(
     """
     dt, L = params.dt, params.road_length
     active = state.real & ~state.departed
+    one = len(state.t) == 1
+    if one:  # a single env: its draws are hashed from Python ints (rng.normal_one)
+        key0, t0 = int(state.key[0]), int(state.t[0])
     lane, v, x = state.lane, state.v, state.x
 
     # 1. Instructions: z = 1 and a geometric reaction time on {1, 2, ...}. Only connected
     #    vehicles can be instructed; unconnected ones react to the siren (rho < 1).
     instr = np.asarray(instructions, dtype=bool)
-    unconnected = state.real & ~state.connected
-    if np.count_nonzero(unconnected):
+    if np.count_nonzero(state.real > state.connected):  # (bools: real & ~connected)
+        unconnected = state.real & ~state.connected
         instr = (instr & ~unconnected) | (siren_instructions(state, params) & unconnected)
     instr = instr & active & ~state.z
     z = state.z | instr
     reaction = state.reaction
     instructed_at = state.instructed_at
     if np.count_nonzero(instr):
-        rows, cols = np.nonzero(instr)
-        draw = rng.geometric(state.key[rows], rng.REACTION, state.t[rows], cols, params.reaction_p)
+        rows, cols = instr.nonzero()  # (the method skips np.nonzero's wrapper)
+        if len(rows) <= rng.SMALL and one:
+            draw = rng.geometric_one(key0, rng.REACTION, t0, cols.tolist(), params.reaction_p)
+        else:
+            draw = rng.geometric(
+                state.key[rows], rng.REACTION, state.t[rows], cols, params.reaction_p
+            )
         reaction = reaction.copy()
-        reaction[rows, cols] = draw
+        if one:
+            reaction[0, cols] = draw
+        else:
+            reaction[rows, cols] = draw
         instructed_at = np.where(instr, state.t[:, None], instructed_at)
 
     # 2. Deceleration: reacting vehicles count down; reacted ones brake with b* + noise.
@@ -163,10 +181,14 @@ def step(
     decel = np.zeros(v.shape)
     moving_brakers = braking & (v > 0)
     if np.count_nonzero(moving_brakers):
-        rows, cols = np.nonzero(moving_brakers)
-        sigma = np.where(lane[rows, cols] == 0, params.decel_noise_lane0, params.decel_noise_lane1)
-        eps = sigma * rng.normal(state.key[rows], rng.DECEL_NOISE, state.t[rows], cols)
-        decel[rows, cols] = np.maximum(0.0, state.b_star[rows, cols] + eps)
+        rows, cols = moving_brakers.nonzero()
+        at = (0, cols) if one else (rows, cols)  # (1-d indexing is cheaper for one env)
+        sigma = np.where(lane[at] == 0, params.decel_noise_lane0, params.decel_noise_lane1)
+        if len(rows) <= rng.SMALL and one:
+            eps = sigma * rng.normal_one(key0, rng.DECEL_NOISE, t0, cols.tolist())
+        else:
+            eps = sigma * rng.normal(state.key[rows], rng.DECEL_NOISE, state.t[rows], cols)
+        decel[at] = np.maximum(0.0, state.b_star[at] + eps)
 
     # 3. Kinematics (explicit Euler): x += v dt, then v -= b dt (optionally IDM).
     x_new = np.where(active, x + v * dt, x)
@@ -211,7 +233,7 @@ def step(
     if len(lane0_new) == 1:  # a single env: Python floats are ~4x cheaper than numpy calls
         nr, nv = lane0_leader_one(x_new, v_new, state.length, lane0_new)
         old = (state.emv_x, state.emv_v, state.emv_lead_rear, state.emv_lead_v)
-        ex, ev = emv_step_one(params, *(float(a[0]) for a in old), nr, nv)
+        ex, ev = emv_step_one(params, *(a.item() for a in old), nr, nv)
         emv_x, emv_v = np.array([ex]), np.array([ev])
         new_rear, new_v = np.array([nr]), np.array([nv])
         through = ex >= L
@@ -228,12 +250,14 @@ def step(
 
     # Reward, termination, truncation (SPEC 5).
     t_new = state.t + 1
-    n0 = lane0_new.sum(axis=1)
-    if len(hit) == 1:
+    if one:
+        n0_one = np.count_nonzero(lane0_new)  # (ndarray.sum with an axis: ~3 ufunc calls)
+        n0 = np.array([n0_one])  # int64, as the sum
         comps, reward, terminated, truncated, clear_time = _outcome_one(
-            params, state, int(n0[0]), bool(hit[0])
+            params, state, n0_one, bool(hit[0])
         )
     else:
+        n0 = lane0_new.sum(axis=1)
         comps = components(params, n0, hit)
         reward = combine(params, comps, hit)
         cleared = n0 == 0
@@ -243,7 +267,7 @@ def step(
         if np.count_nonzero(cleared):
             clear_time = np.where(np.isnan(clear_time) & cleared, t_new * dt, clear_time)
 
-    new = make_state(
+    new = _new_state(  # (make_state without its field-name check: every field is here)
         x=x_new,
         lane=lane_new,
         v=v_new,
@@ -273,12 +297,36 @@ def step(
         terminated=terminated,
         truncated=truncated,
     )
-    result = StepResult(reward, comps, hit, instr, terminated, truncated, n0)
+    result = _step_result(reward, comps, hit, instr, terminated, truncated, n0)
     if freeze_done:
-        done = state.terminated | state.truncated
-        if np.count_nonzero(done):
-            new, result = _freeze(done, state, new, result)
+        if one:
+            if state.terminated[0] or state.truncated[0]:
+                new, result = _freeze(state.terminated | state.truncated, state, new, result)
+        else:
+            done = state.terminated | state.truncated
+            if np.count_nonzero(done):
+                new, result = _freeze(done, state, new, result)
     return new, result
+
+
+def _new_state(**fields: np.ndarray) -> State:
+    return _new(fields)
+
+
+def _step_result(reward, comps, collision, instructed, terminated, truncated, n0) -> StepResult:
+    """``StepResult(...)`` without the frozen dataclass's per-field setattr (~2 us a step, as
+    :func:`dqjl_marl.core.state.make_state`)."""
+    res = object.__new__(StepResult)
+    res.__dict__.update(
+        reward=reward,
+        components=comps,
+        collision=collision,
+        instructed=instructed,
+        terminated=terminated,
+        truncated=truncated,
+        n_lane0=n0,
+    )
+    return res
 
 
 def _outcome_one(params: Params, state: State, n0: int, hit: bool):
@@ -374,7 +422,7 @@ def rollout_emv(state: State, params: Params, max_steps: int | None = None) -> S
     :func:`step` on, bit for bit.
     """
     pending = np.isnan(state.emv_pass_time)
-    if not pending.any():
+    if not np.count_nonzero(pending):  # (ndarray.any costs ~3x np.count_nonzero)
         return state
     if max_steps is None:
         # from the paper's bound, not t_max: a small max_steps override must not cut it short
@@ -383,11 +431,13 @@ def rollout_emv(state: State, params: Params, max_steps: int | None = None) -> S
     emv_pass = state.emv_pass_time.copy()
     independent = params.car_following == "none" and not params.pullover_requires_gap
     fast = pending if independent else pending & (state.n_lane0 == 0)
-    if fast.any():
+    if np.count_nonzero(fast):
         idx = np.nonzero(fast)[0]
-        emv_pass[idx] = _drive_emv(take(state, idx), params, max_steps)
+        # (every row, as for a single env: no sub-batch to gather, ~30 numpy calls)
+        sub = state if len(idx) == len(fast) else take(state, idx)
+        emv_pass[idx] = _drive_emv(sub, params, max_steps)
     slow = pending & ~fast
-    if slow.any():
+    if np.count_nonzero(slow):
         idx = np.nonzero(slow)[0]
         emv_pass[idx] = _rollout_by_steps(take(state, idx), params, max_steps)
     return state.replace(emv_pass_time=emv_pass)
@@ -405,19 +455,25 @@ def _drive_emv(sub: State, params: Params, max_steps: int) -> np.ndarray:
     after ``max_steps`` steps), for lane-0 vehicles that do not interact with each other."""
     L = params.road_length
     out = np.full(sub.t.shape, np.nan)
-    x, v, reaction = sub.x, sub.v, sub.reaction
     in0 = sub.active & (sub.lane == 0)
+    chunk = _chunk(*in0.shape)
     # the EMV's leader at the start of the next step (none once lane 0 is empty)
     empty = ~in0.any(axis=1)
     lead = (np.where(empty, np.inf, sub.emv_lead_rear), np.where(empty, 0.0, sub.emv_lead_v))
+    # Only the slots in lane 0 now (in some row) can ever lead the EMV (lane 0 never gains
+    # vehicles): the drives run on those columns only (their draws keep their slot numbers);
+    # after a collision that is a few of the K slots.
+    slots = np.flatnonzero(in0.any(axis=0))
+    x, v, reaction, in0 = (a[:, slots] for a in (sub.x, sub.v, sub.reaction, in0))
+    fixed = (sub.key, slots, sub.z[:, slots], sub.b_star[:, slots], sub.length[:, slots])
     emv = (sub.emv_x, sub.emv_v)
     t = sub.t
     done = 0
     while done < max_steps:
-        h = min(_chunk(*x.shape), max_steps - done)
-        if in0.any():
+        h = min(chunk, max_steps - done)
+        if np.count_nonzero(in0):
             x, v, reaction, in0, rears, speeds = _lane0_leaders(
-                sub, params, t, x, v, reaction, in0, h
+                fixed, params, t, x, v, reaction, in0, h
             )
         else:  # free road
             rears, speeds = np.full((h, len(t)), np.inf), np.zeros((h, len(t)))
@@ -432,7 +488,7 @@ def _drive_emv(sub: State, params: Params, max_steps: int) -> np.ndarray:
                     out = passing_time(params, t + j, ex, emv[0], out)
                     if not np.isnan(out).any():
                         break
-        if not np.isnan(out).any():
+        if not np.count_nonzero(np.isnan(out)):
             break
         done += h
         t = t + h
@@ -443,11 +499,12 @@ def _emv_steps_one(params: Params, emv, lead, rears, speeds, t, out):
     """:func:`emv_step` and :func:`passing_time` for ``len(rears)`` steps of a batch of one, in
     Python floats (:func:`emv_step_one`)."""
     L, dt = params.road_length, params.dt
+    consts = emv_constants(params)
     ex, ev = float(emv[0][0]), float(emv[1][0])
     lr, lv = float(lead[0][0]), float(lead[1][0])
     t0 = int(t[0])
     for j, (nr, nlv) in enumerate(zip(rears[:, 0].tolist(), speeds[:, 0].tolist(), strict=True)):
-        nx, nv = emv_step_one(params, ex, ev, lr, lv, nr, nlv)
+        nx, nv = emv_step_floats(consts, ex, ev, lr, lv, nr, nlv)
         if ex < L <= nx:  # as passing_time
             out = np.array([(t0 + j + (L - ex) / max(nx - ex, 1e-12)) * dt])
             break
@@ -455,8 +512,12 @@ def _emv_steps_one(params: Params, emv, lead, rears, speeds, t, out):
     return (np.array([ex]), np.array([ev])), (np.array([lr]), np.array([lv])), out
 
 
-def _lane0_leaders(sub: State, params: Params, t, x, v, reaction, in0, h: int):
+def _lane0_leaders(fixed, params: Params, t, x, v, reaction, in0, h: int):
     """The next ``h`` steps of the lane-0 vehicles ``in0`` without new instructions, at once.
+
+    ``fixed`` is ``(key, slots, z, b_star, length)``: the episode keys, the slot numbers of the
+    columns of the ``(B, k)`` arrays (a subset of the ``K`` slots, in order) and their yield
+    flags, decelerations and lengths.
 
     Each drives on at constant speed or, if it yields, counts its reaction down and brakes with
     the step's noisy deceleration until it stops and pulls over; departing or pulling over takes
@@ -469,16 +530,17 @@ def _lane0_leaders(sub: State, params: Params, t, x, v, reaction, in0, h: int):
         rear and speed ``(h, B)`` as :func:`lane0_leader` (``inf`` and 0 if none).
     """
     dt, L = params.dt, params.road_length
+    key, slots, z, b_star, length = fixed
     B, K = x.shape
     j = np.arange(h)
-    yielding = sub.z & in0
+    yielding = z & in0
     braking = yielding[..., None] & (j >= reaction[..., None])  # (B, K, h)
     vs = np.zeros((B, K, h + 1))  # speeds at the start of steps 0..h
     vs[..., 0] = v
     if np.count_nonzero(braking):
         b, k, s = np.nonzero(braking)
-        eps = params.decel_noise_lane0 * rng.normal(sub.key[b], rng.DECEL_NOISE, t[b] + s, k)
-        vs[b, k, s + 1] = np.maximum(0.0, sub.b_star[b, k] + eps) * dt
+        eps = params.decel_noise_lane0 * rng.normal(key[b], rng.DECEL_NOISE, t[b] + s, slots[k])
+        vs[b, k, s + 1] = np.maximum(0.0, b_star[b, k] + eps) * dt
         vs = np.maximum(np.subtract.accumulate(vs, axis=-1), 0.0)
     else:
         vs[..., 1:] = v[..., None]
@@ -486,7 +548,7 @@ def _lane0_leaders(sub: State, params: Params, t, x, v, reaction, in0, h: int):
     steps[..., 0] += x  # x + v_0 dt, then + v_1 dt, ...: np.add.accumulate is sequential
     xs = np.add.accumulate(steps, axis=-1)
     vs = vs[..., 1:]
-    rear = xs - sub.length[..., None]
+    rear = xs - length[..., None]
     # in lane 0 after each step: neither pulled over (stopped while yielding) nor departed
     stay = in0[..., None] & ~(yielding[..., None] & (vs == 0.0)) & ~(rear > L)
     rear = np.where(stay, rear, np.inf)

@@ -114,10 +114,31 @@ def emv_step_one(
     :func:`idm_acceleration` in the same order; only the power goes through ``np.power`` (its
     array loop can round differently from Python's ``**``).
     """
-    v0, a, dt = params.emv_max_speed, params.emv_accel, params.dt
-    free = 1.0 - float(np.power(v / v0, 4.0))
+    c = emv_constants(params)
+    return emv_step_floats(c, x, v, lead_rear, lead_v, new_lead_rear, new_lead_v)
+
+
+def emv_constants(params: Params) -> tuple[float, ...]:
+    """The parameters :func:`emv_step_floats` needs, read once for a loop of EMV steps
+    (attribute reads of ``params`` cost about as much as the step's arithmetic)."""
+    a = params.emv_accel
     root = 2.0 * math.sqrt(a * max(params.emv_decel, 1e-9))  # as in idm_acceleration
-    s_star = params.emv_min_gap + max(0.0, v * params.emv_headway + v * (v - lead_v) / root)
+    return params.emv_max_speed, a, params.dt, root, params.emv_min_gap, params.emv_headway
+
+
+def emv_step_floats(
+    c: tuple[float, ...],
+    x: float,
+    v: float,
+    lead_rear: float,
+    lead_v: float,
+    new_lead_rear: float,
+    new_lead_v: float,
+) -> tuple[float, float]:
+    """:func:`emv_step_one` with the parameters of :func:`emv_constants`."""
+    v0, a, dt, root, s0, headway = c
+    free = 1.0 - float(_power(v / v0, 4.0))
+    s_star = s0 + max(0.0, v * headway + v * (v - lead_v) / root)
     inter = s_star / max(lead_rear - x, _MIN_GAP)
     acc = a * (free - inter * inter)
     x_new = x + v * dt
@@ -125,6 +146,9 @@ def emv_step_one(
     if x_new > new_lead_rear:
         return new_lead_rear, min(v_new, new_lead_v)
     return x_new, v_new
+
+
+_power = np.power  # (a module global: one lookup instead of two per EMV step)
 
 
 def passing_time(

@@ -86,34 +86,46 @@ def local(state: State, params: Params) -> np.ndarray:
     span = lane_span(L)  # as in state.sort_keys
     # slots in sorted order, as flat indices into the (B * K) arrays (1-d np.take is cheaper
     # than 2-d fancy indexing)
-    sorted_at = (state.order + (np.arange(B) * K)[:, None]).ravel()
-    act_f = np.take(state.active.ravel(), sorted_at)
-    lane_f = np.take(ln.ravel(), sorted_at)
-    xs, ls = np.take(x.ravel(), sorted_at), np.take(length.ravel(), sorted_at)
-    vs, zs = np.take(v.ravel(), sorted_at), np.take(z.ravel(), sorted_at)
-    offset = (np.arange(B) * (4.0 * span))[:, None]
-    flat = np.where(act_f, lane_f * span + xs, 2.0 * span) + offset.repeat(K, axis=1).ravel()
-    lo, hi = (np.arange(B) * K)[:, None], (np.arange(B) * K + K)[:, None]
+    # (the array methods skip np.take's Python wrapper, ~0.5 us a call; for one env the row
+    # offsets are 0 and the bounds 0 and K: adding +0.0 changes no comparison, so they go)
+    one = B == 1
+    sorted_at = state.order.ravel() if one else (state.order + (np.arange(B) * K)[:, None]).ravel()
+    act_f = (state.real & ~state.departed).ravel().take(sorted_at)
+    lane_f = ln.ravel().take(sorted_at)
+    xs, ls = x.ravel().take(sorted_at), length.ravel().take(sorted_at)
+    vs, zs = v.ravel().take(sorted_at), z.ravel().take(sorted_at)
+    flat = np.where(act_f, lane_f * span + xs, 2.0 * span)
+    if one:
+        offset, lo, hi = 0.0, 0, K
+    else:
+        offset = (np.arange(B) * (4.0 * span))[:, None]
+        flat += offset.repeat(K, axis=1).ravel()
+        lo, hi = (np.arange(B) * K)[:, None], (np.arange(B) * K + K)[:, None]
 
     out = np.zeros((B, K, LOCAL_DIM), dtype=np.float32)
     for j, c in enumerate((x, ln, v, z, state.b_star, length)):
         out[..., j] = c  # own row (padding rows are zeroed at the end)
-    col = CENTRAL_DIM
+    leads, follows = [], []
     for lane in (0, 1):
-        q = (lane * span + x + offset).ravel()
+        q = (lane * span + x + offset).ravel() if not one else (lane * span + x).ravel()
         left = np.searchsorted(flat, q, side="left").reshape(B, K)
         # leader: first key > q in the own lane (skips the vehicle itself), >= q in the other
         own = ln == lane
-        lead = np.where(own, np.searchsorted(flat, q, side="right").reshape(B, K), left)
-        for pos, is_lead in ((lead, True), (left - 1, False)):
-            inside = (pos >= lo) & (pos < hi)
-            p = np.minimum(np.maximum(pos, 0), B * K - 1)  # np.clip, without its overhead
-            found = inside & act_f[p] & (lane_f[p] == lane)
-            gap = (xs[p] - ls[p] - x) if is_lead else (x - length - xs[p])
-            out[..., col] = np.where(found, gap, L)
-            out[..., col + 1] = np.where(found, vs[p] - v, 0.0)
-            out[..., col + 2] = found & zs[p]
-            col += 3
+        leads.append(np.where(own, np.searchsorted(flat, q, side="right").reshape(B, K), left))
+        follows.append(left - 1)
+    # Both lanes' leaders at once, then both followers, as (lane, B, K) arrays (half the numpy
+    # calls of one lane at a time); ``nb`` views the 12 neighbour columns as (B, K, lane,
+    # leader/follower, feature).
+    nb = out[..., CENTRAL_DIM : CENTRAL_DIM + 12].reshape(B, K, 2, 2, 3)
+    for which, pos in enumerate((np.stack(leads), np.stack(follows))):
+        inside = (pos >= lo) & (pos < hi)
+        p = np.minimum(np.maximum(pos, 0), B * K - 1)  # np.clip, without its overhead
+        found = inside & act_f[p] & (lane_f[p] == _LANES)
+        gap = (xs[p] - ls[p] - x) if which == 0 else (x - length - xs[p])
+        nb[..., which, 0] = np.where(found, gap, L).transpose(1, 2, 0)
+        nb[..., which, 1] = np.where(found, vs[p] - v, 0.0).transpose(1, 2, 0)
+        nb[..., which, 2] = (found & zs[p]).transpose(1, 2, 0)
+    col = CENTRAL_DIM + 12
     out[..., col] = x - length - state.emv_x[:, None]
     out[..., col + 1] = state.emv_v[:, None]
     out *= state.real[..., None]
@@ -136,6 +148,7 @@ def global_(state: State) -> np.ndarray:
 
 
 LOCAL_DIM = len(LOCAL_FEATURES)
+_LANES = np.arange(2).reshape(2, 1, 1)  # lane of each row of local()'s (lane, B, K) arrays
 CENTRAL_DIM = len(CENTRAL_FEATURES)
 
 

@@ -176,8 +176,10 @@ class Params:
         # The small tolerance keeps 150 / (5 * 0.2) at 150, not 151, despite rounding.
         # Clipped so that a tiny v_b cannot overflow int32 (and truncate at once).
         steps = np.ceil(self.road_length / (np.asarray(v_b) * self.dt) - 1e-9)
-        return np.minimum(steps, np.iinfo(np.int32).max).astype(np.int32)
+        return np.minimum(steps, _INT32_MAX).astype(np.int32)
 
+
+_INT32_MAX = 2**31 - 1  # np.iinfo(np.int32).max, without its ~1 us per call (once per reset)
 
 PRESETS = ("paper", "su2020ev_code", "multi_agent_dqjl_code", "realistic")
 

@@ -57,8 +57,10 @@ def mix64(x: np.ndarray) -> np.ndarray:
 
 
 _U64 = (1 << 64) - 1
+_U64_MAX = np.iinfo(np.uint64).max  # (np.iinfo costs ~1 us a call: once per reset)
 _FEW = 4  # up to this many numbers, bits() hashes in Python ints
 _SMALL = 8  # up to this many draws, normal() / uniform_open0() / geometric() use Python scalars
+SMALL = _SMALL  # (for callers that pick normal_one() / geometric_one() themselves)
 _GOLDEN_INT, _M1_INT, _M2_INT = int(_GOLDEN), int(_M1), int(_M2)
 
 
@@ -116,7 +118,7 @@ def keys_from_seeds(seeds: np.ndarray | list[int] | int) -> np.ndarray:
 
 def keys_from_generator(rng: np.random.Generator, size: int) -> np.ndarray:
     """``size`` fresh episode keys drawn from ``rng``."""
-    return rng.integers(0, np.iinfo(np.uint64).max, size=size, dtype=np.uint64, endpoint=True)
+    return rng.integers(0, _U64_MAX, size=size, dtype=np.uint64, endpoint=True)
 
 
 def bits(
@@ -174,30 +176,58 @@ def normal(key, stream, step, slot) -> np.ndarray:
     """Standard normal draws (Box-Muller on the two 32-bit halves of one hash)."""
     small = _bits_ints(key, stream, step, slot, _SMALL)
     if small is not None:
-        # :func:`to_normal` with its exact IEEE steps in Python floats; only log and cos stay
-        # numpy ufuncs on arrays of the same shape (their SIMD loops may round unlike libm's)
         h, shape = small
-        u1 = np.array([(float(x >> 32) + 1.0) * (1.0 / 4294967296.0) for x in h]).reshape(shape)
-        u2 = [float(x & 0xFFFFFFFF) * (1.0 / 4294967296.0) for x in h]
-        angle = np.array([2.0 * np.pi * u for u in u2]).reshape(shape)
-        logs, coss = np.log(u1).ravel().tolist(), np.cos(angle).ravel().tolist()
-        out = [math.sqrt(-2.0 * lg) * c for lg, c in zip(logs, coss, strict=True)]
-        return np.array(out).reshape(shape)
+        return np.array(_normals(h)).reshape(shape)
     return to_normal(bits(key, stream, step, slot))
+
+
+def _normals(h: list[int]) -> list[float]:
+    """:func:`to_normal` of a few hashes, its exact IEEE steps in Python floats; only log and
+    cos stay numpy ufuncs (their SIMD loops may round unlike libm's)."""
+    u1 = np.array([(float(x >> 32) + 1.0) * (1.0 / 4294967296.0) for x in h])
+    angle = np.array([2.0 * np.pi * (float(x & 0xFFFFFFFF) * (1.0 / 4294967296.0)) for x in h])
+    logs, coss = np.log(u1).tolist(), np.cos(angle).tolist()
+    return [math.sqrt(-2.0 * lg) * c for lg, c in zip(logs, coss, strict=True)]
+
+
+def _hashes_one(key: int, stream: int, step: int, slots: list[int]) -> list[int]:
+    """:func:`bits` of one episode's draws at one step, from Python ints (no array checks)."""
+    return [_mix64_int(key ^ _counter_int(stream, step, c)) for c in slots]
+
+
+def normal_one(key: int, stream: int, step: int, slots: list[int]) -> np.ndarray:
+    """``normal`` of one episode (``key``) at one ``step`` for a few ``slots``, all Python ints:
+    the same numbers as :func:`normal` with ``(n,)`` arrays, without its array handling (a
+    single env's step)."""
+    return np.array(_normals(_hashes_one(key, stream, step, slots)))
 
 
 def geometric(key, stream, step, slot, p: float) -> np.ndarray:
     """Geometric(p) draws on {1, 2, ...} by inversion: ``ceil(log U / log(1 - p))``."""
     if p >= 1.0:
         return np.ones(np.broadcast(key, step, slot).shape, dtype=np.int32)
-    u = uniform_open0(key, stream, step, slot)
-    if u.size <= _SMALL:
-        # np.ceil and np.maximum in Python floats (both exact); the division is IEEE either way
-        c = _log1m(p)
-        r = [float(max(math.ceil(lg / c), 1)) for lg in np.log(u).ravel().tolist()]
-        return np.array(r).reshape(u.shape).astype(np.int32)
-    r = np.ceil(np.log(u) / np.log1p(-p))
+    small = _bits_ints(key, stream, step, slot, _SMALL)
+    if small is not None:
+        return _geometrics(small[0], p).reshape(small[1])
+    r = np.ceil(np.log(uniform_open0(key, stream, step, slot)) / np.log1p(-p))
     return np.maximum(r, 1.0).astype(np.int32)
+
+
+def _geometrics(h: list[int], p: float) -> np.ndarray:
+    """``(n,)`` int32 :func:`geometric` draws from a few hashes (``p < 1``): the steps of
+    :func:`uniform_open0` and of the inversion in Python floats (np.ceil and np.maximum are
+    exact either way, the division is IEEE); only the log stays a numpy ufunc."""
+    u = [(float(x >> 11) + 1.0) * (1.0 / 9007199254740992.0) for x in h]
+    c = _log1m(p)
+    r = [float(max(math.ceil(lg / c), 1)) for lg in np.log(np.array(u)).tolist()]
+    return np.array(r).astype(np.int32)
+
+
+def geometric_one(key: int, stream: int, step: int, slots: list[int], p: float) -> np.ndarray:
+    """:func:`geometric` of one episode at one step for a few ``slots`` (as :func:`normal_one`)."""
+    if p >= 1.0:
+        return np.ones(len(slots), dtype=np.int32)
+    return _geometrics(_hashes_one(key, stream, step, slots), p)
 
 
 @functools.lru_cache(maxsize=16)

@@ -18,9 +18,9 @@ import yaml
 
 from dqjl_marl.config import ConfigError
 from dqjl_marl.core import rng
-from dqjl_marl.core.emv import lane0_leader
+from dqjl_marl.core.emv import lane0_leader, lane0_leader_one
 from dqjl_marl.core.params import Params
-from dqjl_marl.core.state import State, sort_order
+from dqjl_marl.core.state import State, make_state, sort_order
 
 #: Streams of :func:`sample`'s per-episode uniforms (step 0, slot 0): n, v_b, lane-0 coin.
 _EPISODE_STREAMS = np.array([rng.N_VEHICLES, rng.SPEED, rng.N_LANE0])
@@ -92,7 +92,7 @@ def sample(
         if np.any(n_f != np.round(n_f)):
             raise ScenarioError(f"n must be an integer, got {n!r}")
         n_arr = n_f.astype(np.int64)
-    if ((n_arr < 1) | (n_arr > K)).any():
+    if np.count_nonzero((n_arr < 1) | (n_arr > K)):  # (cheaper than .any() for one env)
         bad = n_arr[(n_arr < 1) | (n_arr > K)][0]
         raise ScenarioError(f"n = {bad} vehicles is invalid; valid: 1 <= n <= K = {K}")
     if v_b is None:
@@ -126,7 +126,7 @@ def sample(
     for in_lane, m, name in ((in0, n0, 0), (in1, n1, 1)):
         lane_len = np.where(in_lane, length, 0.0)
         free = L - lane_len.sum(axis=1) - m * g0
-        if (free < 0).any():
+        if np.count_nonzero(free < 0):
             i = int(np.argmax(free < 0))
             raise ScenarioError(
                 f"infeasible scenario: lane {name} with {int(m[i])} vehicles (n = {int(n_arr[i])})"
@@ -173,7 +173,7 @@ def _draw_decel(
     b = params.decel_mean + params.decel_std * first
     bad = real & ((b < lo) | (b > hi))
     attempt = 0
-    while bad.any():
+    while np.count_nonzero(bad):
         attempt += 1
         if attempt > 10_000:  # only reachable with a mean far outside [lo, hi]
             raise ScenarioError(
@@ -204,8 +204,12 @@ def _initial_state(
     B, K = x.shape
     f = np.zeros((B, K))
     nan = np.full(B, np.nan)
-    lead_rear, lead_v = lane0_leader(x, v, length, real & (lane == 0))
-    return State(
+    in0 = real & (lane == 0)
+    if B == 1:  # (the same numbers in Python floats, fewer numpy calls)
+        lead_rear, lead_v = (np.array([f]) for f in lane0_leader_one(x, v, length, in0))
+    else:
+        lead_rear, lead_v = lane0_leader(x, v, length, in0)
+    return make_state(  # (State(...) without the frozen dataclass's per-field setattr)
         x=x,
         lane=lane.astype(np.int8),
         v=v,

@@ -257,9 +257,7 @@ class DQJLParallelEnv(RoadRendering, ParallelEnv, EzPickle):
         self._final = self._metrics = None
         self._live = live = state.real[0] & state.connected[0]
         obs_all = self._observe(state)
-        ymask = core.observation.yield_mask(state)[0]
-        self._can_yield = ymask[:, 1]
-        mask_all = ymask.astype(np.int8)
+        self._can_yield, mask_all = _yield_masks(state, self.K)
         n0 = int(state.n_lane0[0])
         obs, infos = _ResetDict(), _ResetDict()
         obs.extra, infos.extra = {}, {}
@@ -289,7 +287,7 @@ class DQJLParallelEnv(RoadRendering, ParallelEnv, EzPickle):
         if not self.agents:
             raise RuntimeError("step() called after the episode ended; call reset() first")
         K, slot = self.K, self._slot
-        req = np.zeros(K, dtype=bool)
+        yes = []
         for name, action in actions.items():
             i = slot.get(name)
             if i is None:
@@ -297,8 +295,15 @@ class DQJLParallelEnv(RoadRendering, ParallelEnv, EzPickle):
                     f"unknown agent {name!r}; valid: vehicle_0 .. vehicle_{K - 1} "
                     f"(live now: {self.agents})"
                 )
-            if check_action(action, 2, f"action of {name}"):
-                req[i] = True
+            # a Python int 0 or 1 (not a bool) is what check_action accepts as it is; anything
+            # else goes through it (and its error message is only formatted then)
+            if not (type(action) is int and (action == 0 or action == 1)):
+                action = check_action(action, 2, f"action of {name}")
+            if action:
+                yes.append(i)
+        req = np.zeros(K, dtype=bool)
+        if yes:
+            req[yes] = True
         live = self._live
         req &= live
         invalid = req & ~self._can_yield
@@ -317,14 +322,12 @@ class DQJLParallelEnv(RoadRendering, ParallelEnv, EzPickle):
         departing = new.departed[0] & live
 
         obs_all = self._observe(new)
-        ymask = core.observation.yield_mask(new)[0]
-        self._can_yield = ymask[:, 1]
-        mask_all = ymask.astype(np.int8)
-        n0 = int(new.n_lane0[0])
+        self._can_yield, mask_all = _yield_masks(new, self.K)
+        n0 = int(res.n_lane0[0])  # the step's N_0 (as new.n_lane0, without recomputing it)
         # Output dicts over the agents live at the start of the step (``agents`` is in slot
         # order, as ``idx``); built with C-level loops, this runs every step.
         names = self.agents
-        idx = np.flatnonzero(live)
+        idx = live.nonzero()[0]
         m = len(names)
         obs = dict(zip(names, obs_all[idx], strict=True))
         if self.reward == "team":
@@ -335,7 +338,7 @@ class DQJLParallelEnv(RoadRendering, ParallelEnv, EzPickle):
             lane0_a, coll_a, rew_a = self._individual(new, bool(res.collision[0]))
             rewards = dict(zip(names, rew_a[idx].tolist(), strict=True))
             lane0, coll = lane0_a[idx].tolist(), coll_a[idx].tolist()
-        any_departing = bool(departing.any())
+        any_departing = np.count_nonzero(departing) > 0
         if any_departing:
             dep = departing[idx].tolist()
             terms = {a: terminated or d for a, d in zip(names, dep, strict=True)}
@@ -427,6 +430,16 @@ class DQJLParallelEnv(RoadRendering, ParallelEnv, EzPickle):
 
     def _render_state(self) -> core.State | None:
         return self._state
+
+
+def _yield_masks(state: core.State, K: int) -> tuple[np.ndarray, np.ndarray]:
+    """Row 0's ``(K,)`` bool "can yield" and the ``(K, 2)`` int8 per-agent action masks: the
+    values of ``core.observation.yield_mask(state)[0]`` (and its ``astype(np.int8)``), filled
+    into one array (``np.stack`` plus a cast cost ~3x more for one env, every step)."""
+    can = core.observation.instructable(state)[0]
+    masks = np.ones((K, 2), dtype=np.int8)
+    masks[:, 1] = can
+    return can, masks
 
 
 def parallel_env(**kwargs: Any) -> DQJLParallelEnv:

@@ -36,9 +36,13 @@ def make_optimizer(params, lr: float) -> torch.optim.Optimizer:
         return torch.optim.Adam(params, lr=lr)
 
 
+_LOWEST = {torch.float32: torch.tensor(torch.finfo(torch.float32).min)}
+
+
 def masked_values(q: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
     """Action values with masked actions set to the dtype's minimum (as TorchRL does)."""
-    return torch.where(mask, q, torch.finfo(q.dtype).min)
+    lowest = _LOWEST.get(q.dtype)  # a 0-d tensor: a Python scalar is converted every call
+    return torch.where(mask, q, torch.finfo(q.dtype).min if lowest is None else lowest)
 
 
 def _linears(model: nn.Module) -> tuple[list[nn.Linear], list[nn.Linear]]:
@@ -181,13 +185,19 @@ class FastUpdater:
             self.optimizer.step()  # creates the state
             st = self.optimizer.state
             params = [p for g in self.optimizer.param_groups for p in g["params"]]
+            # The per-parameter step counters (equal: every parameter steps every time) become
+            # 0-d views of one tensor, counted up in one call (the optimizer's own foreach add
+            # is one op per 0-d tensor on the CPU); Adam.step() counts each view once as before.
+            self._steps = torch.stack([st[p]["step"] for p in params])
+            for i, p in enumerate(params):
+                st[p]["step"] = self._steps[i]
             self._adam = (
                 params, [p.grad for p in params], [st[p]["exp_avg"] for p in params],
                 [st[p]["exp_avg_sq"] for p in params], [], [st[p]["step"] for p in params],
             )
             return
         beta1, beta2 = group["betas"]
-        torch._foreach_add_(self._adam[5], 1)
+        self._steps.add_(1)
         torch._fused_adam_(
             *self._adam, amsgrad=False, lr=group["lr"], beta1=beta1, beta2=beta2,
             weight_decay=group["weight_decay"], eps=group["eps"], maximize=False,

@@ -4,7 +4,11 @@
   stepping the whole dynamics on (``_rollout_by_steps``);
 - ``emv_step_one`` (Python floats, a batch of one) against ``emv_step``;
 - ``collisions``' per-vehicle crash mask (running extremes) against an all-pairs reading;
-- ``rng.bits`` for a handful of numbers (Python ints) against its numpy path.
+- ``rng.bits`` for a handful of numbers (Python ints) against its numpy path;
+- ``rng.normal_one`` / ``rng.geometric_one`` (one env's draws from Python ints) against the
+  batched draws;
+- ``core.step`` and ``observation.local`` at B = 1 (their single-env paths) against rows of a
+  batch.
 """
 
 from __future__ import annotations
@@ -14,7 +18,7 @@ import pytest
 
 from dqjl_marl import core
 from dqjl_marl.core import dynamics, emv, rng
-from dqjl_marl.core.state import sort_order, take
+from dqjl_marl.core.state import FIELDS, sort_order, take
 
 
 def _ended_batch(params: core.Params, seed: int, B: int = 96) -> core.State:
@@ -101,3 +105,55 @@ def test_bits_few_matches_numpy_path():
         np.testing.assert_array_equal(got, many[rows, cols])
     assert rng.bits(keys[5], rng.DECEL_NOISE, 5, 7) == many[5, 7]
     assert rng.bits(keys[5], rng.DECEL_NOISE, 5, 7).shape == ()
+
+
+@pytest.mark.parametrize("n", [0, 1, 2, 5, 8])
+def test_one_env_draws_match_batched_draws(n):
+    """``rng.normal_one`` / ``geometric_one`` (Python ints, one env's step) against the numpy
+    paths of ``rng.normal`` / ``rng.geometric`` on the same (key, step, slots)."""
+    r = np.random.default_rng(n)
+    for _ in range(50):
+        key, step = rng.keys_from_generator(r, 1), int(r.integers(0, 400))
+        slots = np.sort(r.choice(20, n, replace=False))
+        keys, steps = np.repeat(key, n), np.full(n, step, dtype=np.int32)
+        want = rng.to_normal(rng.bits(keys, rng.DECEL_NOISE, steps, slots))  # numpy Box-Muller
+        got = rng.normal_one(int(key[0]), rng.DECEL_NOISE, step, slots.tolist())
+        assert got.shape == (n,) and got.tobytes() == want.tobytes()
+        assert got.tobytes() == rng.normal(keys, rng.DECEL_NOISE, steps, slots).tobytes()
+        u = rng.uniform_open0(keys, rng.REACTION, steps, slots)
+        for p in (0.087, 0.5, 1.0):
+            want_g = (
+                np.maximum(np.ceil(np.log(u) / np.log1p(-p)), 1.0).astype(np.int32)
+                if p < 1.0
+                else np.ones(n, dtype=np.int32)
+            )
+            got_g = rng.geometric_one(int(key[0]), rng.REACTION, step, slots.tolist(), p)
+            assert got_g.dtype == want_g.dtype and got_g.tobytes() == want_g.tobytes()
+
+
+@pytest.mark.parametrize("overrides", [{}, {"rho": 0.5}, {"car_following": "idm"}])
+def test_one_env_step_matches_batched_step(overrides):
+    """``core.step`` at B = 1 (scalar draws, the count-based collision flag) gives row ``i`` of
+    the same episodes stepped as one batch, and ``observation.local`` at B = 1 (no row
+    offsets) row ``i`` of the batched one."""
+    params = core.make_params("paper", **overrides)
+    B = 24
+    r = np.random.default_rng(7)
+    batch = core.sample(params, core.keys_from_seeds(np.arange(B) + 50))
+    ones = [take(batch, [i]) for i in range(B)]
+    for _ in range(40):
+        u = r.random((B, params.K + 1))
+        u[~core.observation.action_mask(batch)] = -1.0
+        instr = core.central_instructions(batch, u.argmax(axis=1))
+        batch, res = core.step(batch, instr, params)
+        local = core.observation.local(batch, params)
+        for i in range(B):
+            ones[i], res1 = core.step(ones[i], instr[[i]], params)
+            assert ones[i].__dict__.keys() == set(FIELDS)
+            for name in FIELDS:
+                a, b = getattr(ones[i], name), getattr(batch, name)[[i]]
+                assert a.dtype == b.dtype and a.tobytes() == b.tobytes(), name
+            for name in ("reward", "collision", "instructed", "terminated", "truncated"):
+                a, b = getattr(res1, name), getattr(res, name)[[i]]
+                assert a.tobytes() == b.tobytes(), name
+            assert core.observation.local(ones[i], params).tobytes() == local[[i]].tobytes()
