@@ -73,8 +73,8 @@ class TrainConfig:
     grad_clip: float | None
     """Max gradient norm, or null for none."""
     update_impl: Literal["fast", "torchrl"]
-    """``fast``: the hand-written update (same numbers as TorchRL's DQNLoss, ~2x less overhead);
-    ``torchrl``: DQNLoss + HardUpdate + tensordict batches."""
+    """``fast``: the hand-written update and gradients (TorchRL's DQNLoss's numbers to float
+    rounding, ~4x cheaper); ``torchrl``: DQNLoss + HardUpdate + tensordict batches."""
     eval_suite: str
     """Suite of the final evaluation (``heldout``: 500 fixed scenarios) or a suite YAML path."""
     eval_episodes: int

@@ -22,7 +22,7 @@ target_update: 100            # hard target update every this many gradient step
 hidden: [128, 256]            # MLP 6K -> 128 -> 256 -> K+1 (paper: the paper's)
 loss: l2                      # TD loss: l2 (mean squared) or smooth_l1 (Huber)
 grad_clip: null               # max gradient norm, or null
-update_impl: fast             # fast (hand-written, same numbers) or torchrl (DQNLoss + HardUpdate)
+update_impl: fast             # fast (hand-written gradients; equal to float rounding) or torchrl (DQNLoss + HardUpdate)
 eval_suite: heldout           # final evaluation suite: 500 fixed held-out scenarios
 eval_episodes: 500            # scenarios of the suite in the final evaluation (0 skips it)
 checkpoint_every: 500         # write the `last` checkpoint every this many episodes
