@@ -57,14 +57,14 @@ class FastUpdater:
     """DQN / Double DQN update with hand-written gradients (see the module docstring).
 
     Why not autograd: at the paper's sizes (batch 64, ``120 -> 128 -> 256 -> 21``) the matrix
-    products take ~0.25 ms of an update and the autograd graph, the module calls and the
-    optimizer's Python wrapper most of the rest (~1.2 ms in all). The network is three
+    products take ~0.28 ms of an update and the autograd graph, the module calls and the
+    optimizer's Python wrapper most of the rest (~1.2 ms in all). The network is two
     ``addmm`` + ReLU layers and a linear (or dueling) head, whose gradients are a few matrix
     products; computing them directly, with one forward of the online network over ``s`` and
-    ``s'`` together, costs about a third. The parameters, the optimizer (``torch.optim.Adam``,
-    whose ``.grad`` tensors this writes) and the checkpoints are those of the ``nn.Module``;
-    ``tests/train`` checks loss and parameters against TorchRL's ``DQNLoss`` (to float
-    rounding) for every variant and both losses.
+    ``s'`` together, costs about half (0.62 ms measured alone). The parameters, the optimizer
+    (``torch.optim.Adam``, whose ``.grad`` tensors this writes) and the checkpoints are those
+    of the ``nn.Module``; ``tests/train`` checks loss and parameters against TorchRL's
+    ``DQNLoss`` (to float rounding) for every variant, both losses and gradient clipping.
     """
 
     def __init__(self, model: nn.Module, cfg: TrainConfig) -> None:
@@ -84,9 +84,9 @@ class FastUpdater:
             p.grad = torch.zeros_like(p)
         # (W^T, b) of each layer, trunk then head(s): views that follow the in-place updates
         # of Adam and load_state_dict, made once (a .t() call costs as much as a small op).
-        self.online = [(lin.weight.t(), lin.bias) for lin in (*self.trunk, *self.heads)]
-        self.offline = [(lin.weight.t(), lin.bias) for lin in (*_linears(self.target)[0],
-                                                                 *_linears(self.target)[1])]
+        self.online_layers = [(lin.weight.t(), lin.bias) for lin in (*self.trunk, *self.heads)]
+        t_trunk, t_heads = _linears(self.target)
+        self.target_layers = [(lin.weight.t(), lin.bias) for lin in (*t_trunk, *t_heads)]
         self.n_trunk = len(self.trunk)
         # The flattened per-feature divisors of the model's input normalisation.
         self.scale = model.scale.repeat(model.n_slots)
@@ -112,7 +112,7 @@ class FastUpdater:
     def q_values(self, obs: torch.Tensor) -> torch.Tensor:
         """The online network's action values ``(B, K + 1)`` of ``(B, K, 6)`` observations."""
         with torch.no_grad():
-            return self._forward(self._inputs(obs), self.online)[0]
+            return self._forward(self._inputs(obs), self.online_layers)[0]
 
     # -- the update ------------------------------------------------------------------------
     def _td(self, b: dict[str, torch.Tensor]):
@@ -120,14 +120,14 @@ class FastUpdater:
         n = b["action"].shape[0]
         xx = self._inputs(torch.cat([b["obs"], b["next_obs"]]))  # s rows, then s' rows
         x, x_next = xx[:n], xx[n:]
-        q_next_target = self._forward(x_next, self.offline)[0]
+        q_next_target = self._forward(x_next, self.target_layers)[0]
         if self.double:  # one pass of the online network over s and s'
-            q_all, acts = self._forward(xx, self.online)
+            q_all, acts = self._forward(xx, self.online_layers)
             q = q_all[:n]
             a_next = masked_values(q_all[n:], b["next_mask"]).argmax(1)
             v_next = q_next_target.gather(1, a_next[:, None]).squeeze(1)
         else:
-            q, acts = self._forward(x, self.online)
+            q, acts = self._forward(x, self.online_layers)
             v_next = masked_values(q_next_target, b["next_mask"]).max(1).values
         y = torch.addcmul(b["reward"], 1.0 - b["terminated"], v_next, value=self.gamma)
         q_sa = q.gather(1, b["action"][:, None]).squeeze(1)

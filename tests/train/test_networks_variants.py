@@ -116,23 +116,29 @@ def _batch(n=64, seed=0):
     }
 
 
+def _twins(cls, cfg, seed, other=TorchRLUpdater):
+    """Two equal networks of ``cls``, a FastUpdater on the first and ``other`` on the second."""
+    torch.manual_seed(seed)
+    m1, m2 = cls(PARAMS), cls(PARAMS)
+    m2.load_state_dict(m1.state_dict())
+    return (m1, FastUpdater(m1, cfg)), (m2, other(m2, cfg))
+
+
+def _same_params(m1, m2, exact=False):
+    for p1, p2 in zip(m1.parameters(), m2.parameters(), strict=True):
+        assert torch.equal(p1, p2) if exact else torch.allclose(p1, p2, atol=1e-6)
+
+
 @pytest.mark.parametrize("variant", list(VARIANTS))
 @pytest.mark.parametrize("loss", ["l2", "smooth_l1"])
 def test_fast_update_equals_torchrl_dqnloss(variant, loss):
     cfg = dataclasses.replace(load_config("paper_ddqn"), variant=variant, loss=loss,
                               target_update=2)
-    cls = get_variant(variant).network
-    torch.manual_seed(0)
-    m1 = cls(PARAMS)
-    m2 = cls(PARAMS)
-    m2.load_state_dict(m1.state_dict())
-    u1, u2 = FastUpdater(m1, cfg), TorchRLUpdater(m2, cfg)
+    (m1, u1), (m2, u2) = _twins(get_variant(variant).network, cfg, seed=0)
     for step in range(4):  # crosses a target update
         b = _batch(seed=step)
-        l1, l2 = u1.update(b), u2.update(b)
-        assert l1 == pytest.approx(l2, rel=1e-5, abs=1e-6)
-    for p1, p2 in zip(m1.parameters(), m2.parameters(), strict=True):
-        assert torch.allclose(p1, p2, atol=1e-6)
+        assert u1.update(b) == pytest.approx(u2.update(b), rel=1e-5, abs=1e-6)
+    _same_params(m1, m2)
 
 
 @pytest.mark.parametrize("variant", ["ddqn", "d3qn"])
@@ -140,15 +146,11 @@ def test_fast_update_with_grad_clip_equals_torchrl(variant):
     cfg = dataclasses.replace(load_config("paper_ddqn"), variant=variant, grad_clip=0.5,
                               target_update=3)
     cls = get_variant(variant).network
-    torch.manual_seed(1)
-    m1, m2 = cls(PARAMS), cls(PARAMS)
-    m2.load_state_dict(m1.state_dict())
-    u1, u2 = FastUpdater(m1, cfg), TorchRLUpdater(m2, cfg)
+    (m1, u1), (m2, u2) = _twins(cls, cfg, seed=1)
     for step in range(6):
         b = _batch(seed=10 + step)
         assert u1.update(b) == pytest.approx(u2.update(b), rel=1e-5, abs=1e-6)
-    for p1, p2 in zip(m1.parameters(), m2.parameters(), strict=True):
-        assert torch.allclose(p1, p2, atol=1e-6)
+    _same_params(m1, m2)
     # after a checkpoint round trip the fast path goes on with the same numbers
     m3 = cls(PARAMS)
     m3.load_state_dict(m1.state_dict())
@@ -156,23 +158,18 @@ def test_fast_update_with_grad_clip_equals_torchrl(variant):
     u3.load_state_dict(copy.deepcopy(u1.state_dict()))  # as through a checkpoint file
     b = _batch(seed=30)
     assert u3.update(b) == u1.update(b)
-    for p1, p3 in zip(m1.parameters(), m3.parameters(), strict=True):
-        assert torch.equal(p1, p3)
+    _same_params(m1, m3, exact=True)
 
 
 def test_fast_update_adam_kernel_equals_the_optimizer_step():
     """The direct fused-Adam call gives exactly Adam.step()'s parameters and state."""
     cfg = dataclasses.replace(load_config("paper_ddqn"), target_update=2)
-    torch.manual_seed(2)
-    m1, m2 = QNetwork(PARAMS), QNetwork(PARAMS)
-    m2.load_state_dict(m1.state_dict())
-    u1, u2 = FastUpdater(m1, cfg), FastUpdater(m2, cfg)
+    (m1, u1), (m2, u2) = _twins(QNetwork, cfg, seed=2, other=FastUpdater)
     for step in range(5):
         b = _batch(seed=40 + step)
         u2._adam = None  # forces optimizer.step()
         assert u1.update(b) == u2.update(b)
-    for p1, p2 in zip(m1.parameters(), m2.parameters(), strict=True):
-        assert torch.equal(p1, p2)
+    _same_params(m1, m2, exact=True)
     s1, s2 = u1.optimizer.state_dict()["state"], u2.optimizer.state_dict()["state"]
     for k in s1:
         for f in ("step", "exp_avg", "exp_avg_sq"):
