@@ -506,15 +506,34 @@ class CentralDQNTrainer:
 
 
 # Entry points ---------------------------------------------------------------------------------
-def load_run_config(run_dir: Path) -> TrainConfig:
-    """The resolved config of a run folder (strict)."""
+def read_run_config(run_dir: Path, schema: type):
+    """The resolved config of a run folder, strictly as ``schema`` (both trainers' runs)."""
     path = Path(run_dir) / "config.yaml"
     if not path.is_file():
         raise ValueError(f"{run_dir} is not a training run folder (no config.yaml)")
     data = read_yaml(path)
     # Runs written before recipes had ``env_overrides`` trained on the plain preset.
     data.setdefault("env_overrides", {})
-    return from_mapping(TrainConfig, data, source=str(path))
+    return from_mapping(schema, data, source=str(path))
+
+
+def load_run_config(run_dir: Path) -> TrainConfig:
+    """The resolved config of a centralized run folder (strict)."""
+    return read_run_config(run_dir, TrainConfig)
+
+
+def resume_config(cfg, overrides: dict[str, Any] | None):
+    """``cfg`` with the ``overrides`` a resumed run may take (:data:`RESUME_OVERRIDABLE`);
+    any other key is a ConfigError."""
+    if not overrides:
+        return cfg
+    bad = sorted(set(overrides) - set(RESUME_OVERRIDABLE))
+    if bad:
+        raise ConfigError(
+            f"config key(s) {', '.join(bad)} cannot change on resume; "
+            f"allowed: {', '.join(RESUME_OVERRIDABLE)}"
+        )
+    return override(cfg, overrides, source="resume overrides")
 
 
 def is_complete(run_dir: Path) -> bool:
@@ -535,15 +554,5 @@ def train(cfg: TrainConfig, run_dir: Path | None = None) -> dict[str, Any]:
 def resume(run_dir: Path, overrides: dict[str, Any] | None = None) -> dict[str, Any]:
     """Continue ``run_dir`` from its last checkpoint (optionally with a larger budget)."""
     run_dir = Path(run_dir)
-    cfg = load_run_config(run_dir)
-    if overrides:
-        bad = sorted(set(overrides) - set(RESUME_OVERRIDABLE))
-        if bad:
-            raise ConfigError(
-                f"config key(s) {', '.join(bad)} cannot change on resume; "
-                f"allowed: {', '.join(RESUME_OVERRIDABLE)}"
-            )
-        cfg = override(cfg, overrides, source="resume overrides")
-    trainer = CentralDQNTrainer(cfg, run_dir, resume=True)
-    return trainer.run()
-
+    cfg = resume_config(load_run_config(run_dir), overrides)
+    return CentralDQNTrainer(cfg, run_dir, resume=True).run()

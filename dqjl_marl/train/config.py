@@ -95,29 +95,36 @@ class TrainConfig:
     """Show a tqdm bar."""
 
     def __post_init__(self) -> None:
-        need = field_checker(self)
-        check_env_overrides(self.env_overrides)
-
-        need(self.episodes >= 1, "episodes", ">= 1")
+        need = check_shared_fields(self)
         need(self.num_envs >= 1, "num_envs", ">= 1")
         need(self.updates_per_step >= 0, "updates_per_step", ">= 0")
-        need(self.buffer_size >= 1, "buffer_size", ">= 1")
-        need(1 <= self.batch_size <= self.buffer_size, "batch_size", "in [1, buffer_size]")
-        need(self.learning_starts >= self.batch_size, "learning_starts", ">= batch_size")
-        need(0.0 <= self.gamma <= 1.0, "gamma", "in [0, 1]")
-        need(self.lr > 0, "lr", "> 0")
-        need(0.0 <= self.eps_end <= 1.0, "eps_end", "in [0, 1]")
-        need(0.0 <= self.eps_start <= 1.0, "eps_start", "in [0, 1]")
-        need(self.eps_steps >= 1, "eps_steps", ">= 1")
-        need(self.target_update >= 1, "target_update", ">= 1")
-        need(len(self.hidden) >= 1 and min(self.hidden) >= 1, "hidden", "non-empty, sizes >= 1")
-        need(self.grad_clip is None or self.grad_clip > 0, "grad_clip", "null or > 0")
-        need(self.eval_episodes >= 0, "eval_episodes", ">= 0")
-        need(self.checkpoint_every >= 1, "checkpoint_every", ">= 1")
-        need(self.best_window >= 1, "best_window", ">= 1")
-        need(self.loss_log_every >= 1, "loss_log_every", ">= 1")
-        need(self.threads >= 1, "threads", ">= 1")
-        need(bool(self.out_dir), "out_dir", "a non-empty path")
+
+
+def check_shared_fields(cfg: Any):
+    """Check the fields both recipe schemas have (this one and
+    :class:`~dqjl_marl.train.marl_config.MarlConfig`); returns the ``need`` checker for the
+    schema's own fields."""
+    need = field_checker(cfg)
+    check_env_overrides(cfg.env_overrides)
+    need(cfg.episodes >= 1, "episodes", ">= 1")
+    need(cfg.buffer_size >= 1, "buffer_size", ">= 1")
+    need(1 <= cfg.batch_size <= cfg.buffer_size, "batch_size", "in [1, buffer_size]")
+    need(cfg.learning_starts >= cfg.batch_size, "learning_starts", ">= batch_size")
+    need(0.0 <= cfg.gamma <= 1.0, "gamma", "in [0, 1]")
+    need(cfg.lr > 0, "lr", "> 0")
+    need(0.0 <= cfg.eps_end <= 1.0, "eps_end", "in [0, 1]")
+    need(0.0 <= cfg.eps_start <= 1.0, "eps_start", "in [0, 1]")
+    need(cfg.eps_steps >= 1, "eps_steps", ">= 1")
+    need(cfg.target_update >= 1, "target_update", ">= 1")
+    need(len(cfg.hidden) >= 1 and min(cfg.hidden) >= 1, "hidden", "non-empty, sizes >= 1")
+    need(cfg.grad_clip is None or cfg.grad_clip > 0, "grad_clip", "null or > 0")
+    need(cfg.eval_episodes >= 0, "eval_episodes", ">= 0")
+    need(cfg.checkpoint_every >= 1, "checkpoint_every", ">= 1")
+    need(cfg.best_window >= 1, "best_window", ">= 1")
+    need(cfg.loss_log_every >= 1, "loss_log_every", ">= 1")
+    need(cfg.threads >= 1, "threads", ">= 1")
+    need(bool(cfg.out_dir), "out_dir", "a non-empty path")
+    return need
 
 
 def recipe_path(name_or_path: str | Path) -> Path:

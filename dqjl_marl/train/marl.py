@@ -43,7 +43,7 @@ import yaml
 from torch import nn
 
 from dqjl_marl import core
-from dqjl_marl.config import ConfigError, from_mapping, override, read_yaml, to_dict
+from dqjl_marl.config import to_dict
 from dqjl_marl.core.params import Params
 from dqjl_marl.policies.rules import Policy
 from dqjl_marl.train import checkpoint as ckpt
@@ -51,6 +51,8 @@ from dqjl_marl.train.central_dqn import (
     CentralDQNTrainer,
     MetricsLog,
     default_run_dir,
+    read_run_config,
+    resume_config,
     scenario_params,
     write_text_atomic,
 )
@@ -58,7 +60,6 @@ from dqjl_marl.train.marl_config import MarlConfig
 from dqjl_marl.train.networks import feature_scales
 
 GROUP = "vehicle"
-RESUME_OVERRIDABLE = ("episodes", "progress", "eval_episodes", "logger", "threads")
 G = GROUP
 
 
@@ -615,10 +616,8 @@ class MarlPolicy(Policy):
 
 # Entry points ---------------------------------------------------------------------------------
 def load_run_config(run_dir: Path) -> MarlConfig:
-    path = Path(run_dir) / "config.yaml"
-    if not path.is_file():
-        raise ValueError(f"{run_dir} is not a training run folder (no config.yaml)")
-    return from_mapping(MarlConfig, read_yaml(path), source=str(path))
+    """The resolved config of a multi-agent run folder (strict)."""
+    return read_run_config(run_dir, MarlConfig)
 
 
 def load_marl_policy(run_dir: str | Path, checkpoint: str = "best"):
@@ -646,13 +645,5 @@ def train(cfg: MarlConfig, run_dir: Path | None = None) -> dict[str, Any]:
 def resume(run_dir: Path, overrides: dict[str, Any] | None = None) -> dict[str, Any]:
     """Continue ``run_dir`` from its last checkpoint (optionally with a larger budget)."""
     run_dir = Path(run_dir)
-    cfg = load_run_config(run_dir)
-    if overrides:
-        bad = sorted(set(overrides) - set(RESUME_OVERRIDABLE))
-        if bad:
-            raise ConfigError(
-                f"config key(s) {', '.join(bad)} cannot change on resume; "
-                f"allowed: {', '.join(RESUME_OVERRIDABLE)}"
-            )
-        cfg = override(cfg, overrides, source="resume overrides")
+    cfg = resume_config(load_run_config(run_dir), overrides)
     return MarlTrainer(cfg, run_dir, resume=True).run()

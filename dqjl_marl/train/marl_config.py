@@ -14,8 +14,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Literal
 
-from dqjl_marl.config import field_checker, from_mapping, override, read_yaml
-from dqjl_marl.train.config import check_env_overrides
+from dqjl_marl.config import from_mapping, override, read_yaml
+from dqjl_marl.train.config import check_shared_fields
 
 LearnerName = Literal["iql", "vdn", "qmix", "mappo", "ippo"]
 VALUE_LEARNERS = ("iql", "vdn", "qmix")
@@ -90,22 +90,9 @@ class MarlConfig:
     progress: bool
 
     def __post_init__(self) -> None:
-        need = field_checker(self)
-        check_env_overrides(self.env_overrides)
-        need(self.episodes >= 1, "episodes", ">= 1")
-        need(0.0 <= self.gamma <= 1.0, "gamma", "in [0, 1]")
-        need(self.lr > 0, "lr", "> 0")
-        need(len(self.hidden) >= 1 and min(self.hidden) >= 1, "hidden", "non-empty, sizes >= 1")
-        need(self.grad_clip is None or self.grad_clip > 0, "grad_clip", "null or > 0")
-        need(self.buffer_size >= 1, "buffer_size", ">= 1")
-        need(1 <= self.batch_size <= self.buffer_size, "batch_size", "in [1, buffer_size]")
-        need(self.learning_starts >= self.batch_size, "learning_starts", ">= batch_size")
+        need = check_shared_fields(self)
         need(self.train_every >= 1, "train_every", ">= 1")
         need(self.updates_per_train >= 0, "updates_per_train", ">= 0")
-        need(0.0 <= self.eps_start <= 1.0, "eps_start", "in [0, 1]")
-        need(0.0 <= self.eps_end <= 1.0, "eps_end", "in [0, 1]")
-        need(self.eps_steps >= 1, "eps_steps", ">= 1")
-        need(self.target_update >= 1, "target_update", ">= 1")
         need(self.mixer_embed_dim >= 1, "mixer_embed_dim", ">= 1")
         need(self.episodes_per_batch >= 1, "episodes_per_batch", ">= 1")
         need(self.ppo_epochs >= 1, "ppo_epochs", ">= 1")
@@ -114,12 +101,6 @@ class MarlConfig:
         need(0.0 <= self.gae_lambda <= 1.0, "gae_lambda", "in [0, 1]")
         need(self.entropy_coef >= 0, "entropy_coef", ">= 0")
         need(self.critic_coef >= 0, "critic_coef", ">= 0")
-        need(self.eval_episodes >= 0, "eval_episodes", ">= 0")
-        need(self.checkpoint_every >= 1, "checkpoint_every", ">= 1")
-        need(self.best_window >= 1, "best_window", ">= 1")
-        need(self.loss_log_every >= 1, "loss_log_every", ">= 1")
-        need(self.threads >= 1, "threads", ">= 1")
-        need(bool(self.out_dir), "out_dir", "a non-empty path")
 
     @property
     def variant(self) -> str:

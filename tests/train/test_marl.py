@@ -10,7 +10,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
-from train_helpers import train_cli
+from train_helpers import metric_rows, train_cli
 
 from dqjl_marl import core
 from dqjl_marl.train import marl
@@ -31,14 +31,6 @@ SCENARIO = {
     "b_star": [3.0, 3.5, 4.0, 2.5, 3.2],
     "v_b": 5.0,
 }
-
-
-def _rows(run: Path) -> list[list[str]]:
-    """metrics.csv without the ``wall_s`` column (the one column a resume changes)."""
-    with (run / "metrics.csv").open() as f:
-        rows = list(csv.reader(f))
-    j = rows[0].index("wall_s")
-    return [r[:j] + r[j + 1:] for r in rows]
 
 
 def _cfg(learner: str, **kw) -> MarlConfig:
@@ -185,7 +177,7 @@ def test_resume_after_ctrl_c_gives_identical_metrics(tmp_path, monkeypatch, lear
     monkeypatch.setattr(marl.MarlTrainer, name, orig)
     res = train_cli(["--resume", str(part)])
     assert res.exit_code == 0, res.output
-    assert _rows(part) == _rows(full)
+    assert metric_rows(part) == metric_rows(full)
     ef = json.loads((full / "eval.json").read_text())
     ep = json.loads((part / "eval.json").read_text())
     assert ef["policies"][ef["model"]] == ep["policies"][ep["model"]]

@@ -2,26 +2,15 @@
 
 from __future__ import annotations
 
-import csv
 import hashlib
 import json
 import signal
 from pathlib import Path
 
 import pytest
-from train_helpers import TINY, train_cli
+from train_helpers import TINY, metric_rows, train_cli
 
 from dqjl_marl.train.variants import VARIANTS
-
-
-def _rows(run: Path, wall: bool = False) -> list[list[str]]:
-    """metrics.csv rows; without the ``wall_s`` column unless ``wall`` (it differs on resume)."""
-    with (run / "metrics.csv").open() as f:
-        rows = list(csv.reader(f))
-    if wall:
-        return rows
-    j = rows[0].index("wall_s")
-    return [r[:j] + r[j + 1:] for r in rows]
 
 
 @pytest.mark.parametrize("recipe", ["paper", "fast"])
@@ -35,7 +24,7 @@ def test_smoke_every_variant_and_recipe(tmp_path, recipe, variant):
     for name in ("config.yaml", "metrics.csv", "eval.json", "summary.json",
                  "learning_curve.png", "checkpoints/last.pt", "checkpoints/best.pt"):
         assert (run / name).is_file(), name
-    rows = _rows(run, wall=True)
+    rows = metric_rows(run, wall=True)
     assert rows[0][:3] == ["kind", "episode", "env_step"] and rows[0][-1] == "wall_s"
     walls = [float(r[-1]) for r in rows[1:]]
     assert walls == sorted(walls) and walls[0] >= 0
@@ -89,7 +78,7 @@ def test_resume_after_ctrl_c_gives_identical_metrics(tmp_path, monkeypatch):
     monkeypatch.setattr(central_dqn.CentralDQNTrainer, "_collect_and_update", orig)
     res = train_cli(["--resume", str(part)])
     assert res.exit_code == 0, res.output
-    assert _rows(part) == _rows(full)
+    assert metric_rows(part) == metric_rows(full)
     ef = json.loads((full / "eval.json").read_text())
     ep = json.loads((part / "eval.json").read_text())
     assert ef["policies"][ef["model"]] == ep["policies"][ep["model"]]
@@ -104,7 +93,7 @@ def test_resume_with_larger_budget_equals_longer_run(tmp_path):
                       "episodes=5", "eval_episodes=0"]).exit_code == 0
     res = train_cli(["--resume", str(short), "episodes=9"])
     assert res.exit_code == 0, res.output
-    assert _rows(short) == _rows(long)
+    assert metric_rows(short) == metric_rows(long)
     res = train_cli(["--resume", str(short), "lr=0.1"])
     assert res.exit_code == 2 and "cannot change on resume" in res.output
 
@@ -165,7 +154,7 @@ def test_torchrl_update_path_trains_like_the_fast_one(tmp_path):
         res = train_cli(["--config", "paper_ddqn", "--run-dir", str(run), *TINY,
                          "eval_episodes=0", f"update_impl={impl}", "target_update=5"])
         assert res.exit_code == 0, res.output
-        runs[impl] = [r for r in _rows(run) if r[0] == "episode"]
+        runs[impl] = [r for r in metric_rows(run) if r[0] == "episode"]
     for a, b in zip(runs["fast"], runs["torchrl"], strict=True):
         assert a[:4] == b[:4]  # same episodes, env steps, updates
         assert float(a[4]) == pytest.approx(float(b[4]))
