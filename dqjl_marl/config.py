@@ -46,13 +46,49 @@ def field_checker(obj: Any, kind: str = "config key"):
     return need
 
 
+class _StrictLoader(yaml.SafeLoader):
+    """``yaml.SafeLoader`` that refuses a mapping with the same key twice (PyYAML keeps the last
+    one silently)."""
+
+
+def _construct_mapping(loader: _StrictLoader, node: yaml.MappingNode, deep: bool = False):
+    seen: dict[Any, Any] = {}
+    for key_node, _ in node.value:
+        if key_node.tag == "tag:yaml.org,2002:merge":  # ``<<: *base``: its keys may be overridden
+            continue
+        key = loader.construct_object(key_node, deep=True)
+        try:
+            dup = key in seen
+        except TypeError:  # an unhashable key: the base constructor reports it
+            break
+        if dup:
+            raise yaml.constructor.ConstructorError(
+                "while constructing a mapping", node.start_mark,
+                f"found duplicate key {key!r} (first at line {seen[key].line + 1}); "
+                "each key may appear once", key_node.start_mark,
+            )
+        seen[key] = key_node.start_mark
+    return yaml.SafeLoader.construct_mapping(loader, node, deep=deep)
+
+
+_StrictLoader.add_constructor(
+    yaml.resolver.BaseResolver.DEFAULT_MAPPING_TAG, _construct_mapping
+)
+
+
+def load_yaml(text: str) -> Any:
+    """``yaml.safe_load`` that refuses duplicate mapping keys (a ``yaml.YAMLError``)."""
+    return yaml.load(text, Loader=_StrictLoader)  # noqa: S506 - a SafeLoader subclass
+
+
 def read_yaml(path: str | Path) -> dict[str, Any]:
-    """Read a YAML mapping from ``path``; a missing file or a non-mapping is a ConfigError."""
+    """Read a YAML mapping from ``path``; a missing file, a duplicate key or a non-mapping is a
+    ConfigError."""
     path = Path(path)
     if not path.is_file():
         raise ConfigError(f"config file not found: {path}")
     try:
-        data = yaml.safe_load(path.read_text())
+        data = load_yaml(path.read_text())
     except yaml.YAMLError as exc:
         raise ConfigError(f"config file {path} is not valid YAML: {exc}") from exc
     if data is None:
@@ -75,12 +111,25 @@ def _type_name(tp: Any) -> str:
     return getattr(tp, "__name__", str(tp))
 
 
+def _is_numpy_number(value: Any) -> bool:
+    """A numpy integer or float scalar (without importing numpy: ``core`` stays light)."""
+    return (
+        type(value).__module__ == "numpy"
+        and getattr(value, "ndim", None) == 0
+        and getattr(getattr(value, "dtype", None), "kind", "") in "iuf"
+        and hasattr(value, "item")
+    )
+
+
 def coerce(value: Any, tp: Any, key: str, source: str | None = None) -> Any:
     """Check ``value`` against the annotation ``tp`` and return it in canonical form.
 
-    ints are accepted where floats are expected; bools are never accepted as numbers; lists become
-    tuples (dataclasses stay hashable and frozen).
+    ints are accepted where floats are expected; numpy integer and float scalars as Python
+    numbers; bools are never accepted as numbers; NaN and infinite floats are refused; lists
+    become tuples (dataclasses stay hashable and frozen).
     """
+    if _is_numpy_number(value):
+        value = value.item()  # np.float32(5) -> 5.0, np.int64(3) -> 3
     origin = get_origin(tp)
     bad = ConfigError(
         f"config key {key!r}{_where(source)}: got {value!r} ({type(value).__name__}), "
@@ -131,8 +180,11 @@ def coerce(value: Any, tp: Any, key: str, source: str | None = None) -> Any:
                 raise bad from None
         if isinstance(value, int | float) and not isinstance(value, bool):
             fv = float(value)
-            if math.isnan(fv):
-                raise ConfigError(f"config key {key!r}{_where(source)}: NaN is not allowed")
+            if not math.isfinite(fv):
+                raise ConfigError(
+                    f"config key {key!r}{_where(source)}: got {value!r}; NaN and infinite "
+                    "values are not allowed (valid: a finite number)"
+                )
             return fv
         raise bad
     if tp is str:
@@ -211,7 +263,7 @@ def to_dict(obj: Any) -> Any:
 def parse_value(text: str) -> Any:
     """Parse a ``key=value`` command-line value with YAML rules (``1e-3``, ``true``, ``[1, 2]``)."""
     try:
-        return yaml.safe_load(text)
+        return load_yaml(text)
     except yaml.YAMLError:
         return text
 

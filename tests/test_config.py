@@ -1,4 +1,4 @@
-"""Strict config loading (dqjl_marl.config) and the scenario presets (SPEC 9)."""
+"""Strict config loading (dqjl_marl.config) and the scenario presets (docs/model.md §9)."""
 
 from __future__ import annotations
 

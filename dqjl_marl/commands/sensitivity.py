@@ -1,4 +1,4 @@
-"""``dqjl sensitivity``: the paper's SUMO sensitivity study over a suite (SPEC 11).
+"""``dqjl sensitivity``: the paper's SUMO sensitivity study over a suite (docs/model.md §11).
 
 Runs every (scenario, system) pair in SUMO with parallel worker processes, appending each finished
 episode to ``<out>/episodes.csv`` (an interrupted study resumes when rerun with the same

@@ -1,6 +1,7 @@
 """``dqjl simulate``: run one episode of the core with a policy, write metrics and a diagram.
 
-Writes into ``--out``: ``metrics.json`` (SPEC 7 metrics, NaN as null, the yield time indicator
+Writes into ``--out``: ``metrics.json`` (docs/model.md §7 metrics, NaN as null, the yield time
+indicator
 ``T*`` and what produced the run), ``scenario.json`` (the exact scenario, reloadable with
 ``--scenario``) and ``time_space.png``. Files are replaced atomically; other files in the folder
 are left alone.

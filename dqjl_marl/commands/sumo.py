@@ -1,4 +1,4 @@
-"""``dqjl sumo``: one SUMO episode of a scenario under a system (debugging aid, SPEC 11).
+"""``dqjl sumo``: one SUMO episode of a scenario under a system (debugging aid, docs/model.md §11).
 
 Prints the SUMO metrics beside the core's (MDP) metrics of the same scenario and writes them to
 ``<out>/sumo_episode.json``.

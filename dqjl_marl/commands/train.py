@@ -1,4 +1,4 @@
-"""``dqjl train``: train the centralized DQN family (SPEC 10) or a multi-agent learner
+"""``dqjl train``: train the centralized DQN family (docs/model.md §10) or a multi-agent learner
 (``configs/train/marl_*.yaml``: a recipe with a ``learner`` key) from a recipe, or resume a run."""
 
 from __future__ import annotations

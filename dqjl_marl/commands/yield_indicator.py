@@ -1,4 +1,4 @@
-"""``dqjl yield-indicator``: the yield time indicator T* of a trained policy (SPEC 10)."""
+"""``dqjl yield-indicator``: the yield time indicator T* of a trained policy (docs/model.md §10)."""
 
 from __future__ import annotations
 

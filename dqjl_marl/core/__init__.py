@@ -1,4 +1,4 @@
-"""Pure-numpy DQJL simulator, batched over ``(B, K)`` (SPEC 1-9).
+"""Pure-numpy DQJL simulator, batched over ``(B, K)`` (docs/model.md §1-9).
 
 Never imports torch, gymnasium, pettingzoo, traci or matplotlib.
 

@@ -1,8 +1,10 @@
-"""One transition of the DQJL MDP (SPEC 4), batched over ``(B, K)``.
+"""One transition of the DQJL MDP (docs/model.md §4), batched over ``(B, K)``.
 
-``step(state, instructions, params)`` applies, in the SPEC's order: instructions, deceleration,
+``step(state, instructions, params)`` applies, in the order of docs/model.md §4: instructions,
+deceleration,
 kinematics (explicit Euler, optional IDM car-following), pull-over, departure, collision; then
-the EMV, the reward (SPEC 5), termination and truncation. No Python loop runs over vehicles or
+the EMV, the reward (docs/model.md §5), termination and truncation. No Python loop runs over
+vehicles or
 environments; random numbers come from the counter-based streams of :mod:`dqjl_marl.core.rng`.
 """
 
@@ -37,7 +39,7 @@ class StepResult:
     """What a step returns beside the new state (all ``(B,)`` unless noted)."""
 
     reward: np.ndarray
-    """Combined reward (SPEC 5)."""
+    """Combined reward (docs/model.md §5)."""
     components: dict[str, np.ndarray]
     """Named reward components (:mod:`dqjl_marl.core.reward`)."""
     collision: np.ndarray
@@ -228,7 +230,8 @@ def step(
             else state.order
         hit, crashed_now = np.zeros(state.t.shape, dtype=bool), None
 
-    # 7. The EMV (SPEC 7): IDM behind the nearest lane-0 vehicle ahead, never overlapping it.
+    # 7. The EMV (docs/model.md §7): IDM behind the nearest lane-0 vehicle ahead, never
+    # overlapping it.
     lane0_new = active_new & (lane_new == 0)
     if len(lane0_new) == 1:  # a single env: Python floats are ~4x cheaper than numpy calls
         nr, nv = lane0_leader_one(x_new, v_new, state.length, lane0_new)
@@ -248,7 +251,7 @@ def step(
     if through:
         emv_pass = passing_time(params, state.t, state.emv_x, emv_x, emv_pass)
 
-    # Reward, termination, truncation (SPEC 5).
+    # Reward, termination, truncation (docs/model.md §5).
     t_new = state.t + 1
     if one:
         n0_one = np.count_nonzero(lane0_new)  # (ndarray.sum with an axis: ~3 ufunc calls)

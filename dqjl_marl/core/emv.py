@@ -1,8 +1,9 @@
-"""The emergency vehicle (SPEC 7) and the IDM acceleration shared with ``car_following: idm``.
+"""The emergency vehicle (docs/model.md §7) and the IDM acceleration shared with ``car_following:
+idm``.
 
 The EMV is not part of the paper's MDP state or reward; it is simulated beside it, in lane 0,
 following the nearest lane-0 vehicle ahead with IDM, for the metrics and the siren benchmark.
-:func:`siren_instructions` is the one definition of the siren rule (SPEC 8): the ``siren``
+:func:`siren_instructions` is the one definition of the siren rule (docs/model.md §8): the ``siren``
 policy applies it to every vehicle, the dynamics to the unconnected ones (``rho < 1``).
 """
 
@@ -164,7 +165,7 @@ def passing_time(
 def siren_instructions(
     state: State, params: Params, siren_range: float | None = None
 ) -> np.ndarray:
-    """``(B, K)`` vehicles the siren rule instructs in this step (SPEC 8).
+    """``(B, K)`` vehicles the siren rule instructs in this step (docs/model.md §8).
 
     A vehicle is instructed at the first step in which it is ahead of the EMV (front beyond the
     EMV front), in either lane, with its rear within ``R_s`` of the EMV's front; only

@@ -1,4 +1,4 @@
-"""Episode metrics (SPEC 7), defined once and used by every backend (MDP, SUMO, reports).
+"""Episode metrics (docs/model.md §7), defined once and used by every backend (MDP, SUMO, reports).
 
 Per episode:
 
@@ -47,7 +47,8 @@ METRICS = (
 def episode_metrics(
     state: State, params: Params, complete_emv: bool = True
 ) -> dict[str, np.ndarray]:
-    """The SPEC 7 metrics of every episode in ``state`` (normally at episode end), ``(B,)`` each.
+    """The docs/model.md §7 metrics of every episode in ``state`` (normally at episode end),
+    ``(B,)`` each.
 
     Args:
         complete_emv: simulate the rest of the EMV's drive for ``emv_passing_time``; without it the

@@ -1,4 +1,5 @@
-"""The one place that defines observation features, their order, shapes and masks (SPEC 6).
+"""The one place that defines observation features, their order, shapes and masks (docs/model.md
+§6).
 
 Centralized (the paper's): ``(B, K, 6)`` float32 rows ``[x, y, v, z, b*, l]`` in SI units; rows of
 padding slots and departed vehicles are zero. Action mask ``(B, K + 1)``: a slot is selectable

@@ -1,4 +1,4 @@
-"""Scenario parameters (SPEC sections 1-9) as one frozen dataclass, and the presets.
+"""Scenario parameters (docs/model.md §1-9) as one frozen dataclass, and the presets.
 
 Presets are data: ``configs/scenarios/<name>.yaml``, each listing every field with a comment.
 Use :func:`load_preset` (strict: unknown or missing keys are errors) and :func:`make_params`
@@ -135,7 +135,8 @@ class Params:
         need(1 <= self.n_min, "n_min", ">= 1")
         need(self.n_min <= self.n_max <= self.max_vehicles, "n_max", "in [n_min, max_vehicles]")
         need(self.speed_min > 0, "speed_min", "> 0 m/s")
-        need(self.speed_max >= self.speed_min, "speed_max", ">= speed_min")
+        need(self.speed_min <= self.speed_max <= 40.0, "speed_max",
+             ">= speed_min and <= 40 m/s (core.scenario.V_B_MAX)")
         need(self.max_steps is None or self.max_steps >= 1, "max_steps", "null or >= 1")
         need(self.car_following in ("none", "idm"), "car_following", "'none' or 'idm'")
         need(self.idm_accel > 0, "idm_accel", "> 0")

@@ -1,4 +1,4 @@
-"""Reward components (SPEC 5) as named arrays, and how the preset combines them.
+"""Reward components (docs/model.md §5) as named arrays, and how the preset combines them.
 
 The paper's reward is not a weighted sum: a step with a collision is worth ``collision_reward``
 (-2000) *instead of* the lane-0 term ``lane0_reward * N_0``. Both components are reported in

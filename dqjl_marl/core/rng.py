@@ -1,7 +1,8 @@
 """Counter-based random streams: identical numbers for an env alone or inside a batch.
 
 Every episode owns a 64-bit ``key``, drawn from the env's ``numpy.random.Generator`` at reset
-(so one seeded Generator still drives everything, SPEC 2). Each random number of the episode is a
+(so one seeded Generator still drives everything, docs/model.md §2). Each random number of the
+episode is a
 hash of ``(key, stream, step, slot)``: the draw for vehicle 3 at step 17 is the same whether the
 env runs alone or as row 912 of a batch of 4096, and whatever the other rows do. This is what lets
 the batched core avoid a Python loop over environments while matching single envs exactly.

@@ -1,4 +1,4 @@
-"""Initial states (SPEC 2): random draws, draws at a given cell, and exact scenarios.
+"""Initial states (docs/model.md §2): random draws, draws at a given cell, and exact scenarios.
 
 All functions are batched: one call builds ``B`` episodes, each from its own 64-bit key
 (:mod:`dqjl_marl.core.rng`), so episode ``i`` of a batch equals the same episode built alone.
@@ -14,9 +14,8 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-import yaml
 
-from dqjl_marl.config import ConfigError
+from dqjl_marl.config import ConfigError, load_yaml
 from dqjl_marl.core import rng
 from dqjl_marl.core.emv import lane0_leader, lane0_leader_one
 from dqjl_marl.core.params import Params
@@ -27,6 +26,11 @@ _EPISODE_STREAMS = np.array([rng.N_VEHICLES, rng.SPEED, rng.N_LANE0])
 #: Stream and step of its per-slot draws: length, position in lane 0 and 1, b* (attempt 0).
 _SLOT_STREAMS = np.array([[rng.LENGTH], [rng.POSITION], [rng.POSITION], [rng.DECEL]])
 _SLOT_STEPS = np.array([[0], [0], [1], [0]])
+
+V_B_MAX = 40.0
+"""Highest background speed ``v_b`` a scenario may have [m/s] (144 km/h; the paper's range is
+2-9 m/s). Above a few tens of m/s ``T_max = ceil(L / (v_b dt))`` shrinks to a handful of steps
+and the episode stops meaning anything (``v_b = 1e9`` would be a one-step episode)."""
 
 
 class ScenarioError(ConfigError):
@@ -99,8 +103,10 @@ def sample(
         vb = params.speed_min + u_ep[:, 1] * (params.speed_max - params.speed_min)
     else:
         vb = _as_batch(v_b, B, "v_b", np.float64)
-        if np.any(vb <= 0):
-            raise ScenarioError(f"v_b must be > 0 m/s, got {v_b!r}")
+        if np.count_nonzero(~((vb > 0) & (vb <= V_B_MAX))):  # also NaN
+            raise ScenarioError(
+                f"v_b = {v_b!r} is invalid; valid: 0 < v_b <= {V_B_MAX:g} m/s"
+            )
 
     # Lane counts: n0 = floor(n/2) or ceil(n/2) with equal probability, at least 1.
     coin = u_ep[:, 2] < 0.5
@@ -229,7 +235,7 @@ def _initial_state(
         t_max=params.t_max(v_b),
         key=keys.astype(np.uint64),
         emv_x=np.zeros(B),
-        # The EMV starts at v_b but never above its top speed (SPEC 7).
+        # The EMV starts at v_b but never above its top speed (docs/model.md §7).
         emv_v=np.minimum(v_b.astype(np.float64), params.emv_max_speed),
         emv_lead_rear=lead_rear,
         emv_lead_v=lead_v,
@@ -266,9 +272,14 @@ def _check_exact(params: Params, spec: Mapping[str, Any], where: str) -> dict[st
         if isinstance(vals, str | bytes) or not isinstance(vals, Sequence | np.ndarray):
             raise ScenarioError(f"{where}: {name!r} must be a list of numbers, got {vals!r}")
         try:
-            arr = np.asarray(vals, dtype=np.float64).reshape(-1)
+            arr = np.asarray(vals, dtype=np.float64)
         except (TypeError, ValueError) as exc:
             raise ScenarioError(f"{where}: {name!r} must be a list of numbers: {exc}") from None
+        if arr.ndim != 1:
+            raise ScenarioError(
+                f"{where}: {name!r} = {vals!r} is invalid; valid: a flat list of numbers, one per"
+                f" vehicle (got a {arr.ndim}-d array)"
+            )
         if not np.all(np.isfinite(arr)):
             raise ScenarioError(f"{where}: {name!r} has a NaN or infinite value: {list(vals)}")
         out[name] = arr
@@ -281,8 +292,16 @@ def _check_exact(params: Params, spec: Mapping[str, Any], where: str) -> dict[st
     if not 1 <= n <= params.max_vehicles:
         raise ScenarioError(f"{where}: {n} vehicles; valid: 1 <= n <= K = {params.max_vehicles}")
     vb = spec["v_b"]
-    if isinstance(vb, bool) or not isinstance(vb, int | float) or not math.isfinite(vb) or vb <= 0:
-        raise ScenarioError(f"{where}: 'v_b' = {vb!r} is invalid; valid: a number > 0 m/s")
+    if (
+        isinstance(vb, bool | np.bool_)
+        or not isinstance(vb, int | float | np.integer | np.floating)
+        or not math.isfinite(vb)
+        or not 0 < vb <= V_B_MAX
+    ):
+        raise ScenarioError(
+            f"{where}: 'v_b' = {vb!r} is invalid; valid: a number in (0, {V_B_MAX:g}] m/s"
+        )
+    vb = float(vb)
     if not np.all(np.isin(out["lane"], (0, 1))):
         raise ScenarioError(f"{where}: 'lane' values must be 0 or 1, got {list(spec['lane'])}")
     for name in ("length", "b_star"):
@@ -396,7 +415,7 @@ def load_scenarios(path: str | Path) -> list[dict[str, Any]]:
         raise ScenarioError(f"scenario file not found: {path}")
     text = path.read_text()
     try:
-        data = json.loads(text) if path.suffix == ".json" else yaml.safe_load(text)
+        data = json.loads(text) if path.suffix == ".json" else load_yaml(text)
     except (json.JSONDecodeError, yaml.YAMLError) as exc:
         raise ScenarioError(f"scenario file {path} cannot be parsed: {exc}") from exc
     if isinstance(data, Mapping) and "scenarios" in data:

@@ -1,4 +1,5 @@
-"""The paper's centralized controller as a Gymnasium env: ``dqjl/Central-v0`` (SPEC 3, 5, 6).
+"""The paper's centralized controller as a Gymnasium env: ``dqjl/Central-v0`` (docs/model.md §3,
+§5, §6).
 
 A thin shell over :mod:`dqjl_marl.core`: the env holds a batch-of-one core state, turns the
 scalar action into an instruction mask, steps the core, and hands out the core's observation,
@@ -94,7 +95,8 @@ def initial_state(
 
 
 def final_metrics(state: core.State, params: core.Params, complete_emv: bool = True) -> dict:
-    """The SPEC 7 metrics of batch row 0 as a plain dict of Python scalars (NaN if undefined).
+    """The docs/model.md §7 metrics of batch row 0 as a plain dict of Python scalars (NaN if
+    undefined).
 
     With ``complete_emv`` the EMV's drive is simulated on after the episode
     (:func:`dqjl_marl.core.rollout_emv`); after a collision or a truncation that runs the whole
@@ -175,7 +177,7 @@ class CentralEnv(RoadRendering, gym.Env):
     the EMV lane, lane 1 the curb lane. At every 0.2 s step a roadside unit may tell one
     vehicle to yield: a lane-0 vehicle then brakes to a stop and pulls over to lane 1, a lane-1
     vehicle brakes to a stop. The goal is to clear lane 0 (a dynamic queue-jump lane) quickly
-    without collisions. Dynamics, reward and episode end are those of ``SPEC.md`` sections 3-7,
+    without collisions. Dynamics, reward and episode end are those of docs/model.md §3-7,
     computed by :mod:`dqjl_marl.core`; this class only adapts them to the Gymnasium API.
 
     ## Action Space
@@ -226,7 +228,8 @@ class CentralEnv(RoadRendering, gym.Env):
     ``terminate_on_collision``). *truncated*: ``T_max = ceil(L / (v_b dt))`` steps (or the preset
     field ``max_steps``). The env truncates by itself; it is registered with
     ``max_episode_steps=None`` (no ``TimeLimit`` wrapper). In the final step ``info["metrics"]``
-    holds the SPEC 7 episode metrics (:func:`dqjl_marl.core.episode_metrics` as a plain dict of
+    holds the docs/model.md §7 episode metrics (:func:`dqjl_marl.core.episode_metrics` as a plain
+    dict of
     Python scalars, NaN where undefined): ``clear_time``, ``emv_passing_time`` (the EMV's drive
     completed after the episode, unless ``complete_emv=False``), ``collided``,
     ``n_instructed``, ``return``, ``vehicle_delay``, ``length``, ``n_vehicles``, ``v_b``,

@@ -1,4 +1,4 @@
-"""PettingZoo ParallelEnv ``dqjl_v0``: one agent per vehicle (SPEC 3, 6) over the core.
+"""PettingZoo ParallelEnv ``dqjl_v0``: one agent per vehicle (docs/model.md §3, §6) over the core.
 
 Module-level constructors follow PettingZoo's convention::
 
@@ -73,7 +73,7 @@ class DQJLParallelEnv(RoadRendering, ParallelEnv, EzPickle):
 
     ## Description
 
-    The road, vehicles, EMV, dynamics and reward are those of the paper's MDP (``SPEC.md``,
+    The road, vehicles, EMV, dynamics and reward are those of the paper's MDP (docs/model.md,
     :class:`dqjl_marl.envs.central.CentralEnv`), but instead of one controller choosing one
     vehicle per step, every vehicle is an agent that decides for itself whether to yield, and
     several vehicles may start yielding in the same step.
@@ -113,7 +113,7 @@ class DQJLParallelEnv(RoadRendering, ParallelEnv, EzPickle):
 
     ## Rewards
 
-    ``reward="team"`` (default): every live agent receives the SPEC reward of the step
+    ``reward="team"`` (default): every live agent receives the reward of the step (docs/model.md §5)
     (``-N_0``, or ``-2000`` in a step with a collision). ``reward="individual"``: agent ``i``
     receives ``lane0_reward`` (-1) for each step it ends on the segment in lane 0, or
     ``collision_reward`` (-2000) instead if it is part of a collision in that step; summed over
@@ -138,7 +138,7 @@ class DQJLParallelEnv(RoadRendering, ParallelEnv, EzPickle):
     returns empty dicts): the env then runs it to its end at once with no instructions (the
     unconnected vehicles still follow the siren rule), so that the metrics cover the whole
     episode; the rewards of those steps reach no agent. Then ``agents == []`` and
-    :attr:`episode_metrics` holds the SPEC 7 metrics (a plain dict as in ``CentralEnv``,
+    :attr:`episode_metrics` holds the docs/model.md §7 metrics (a plain dict as in ``CentralEnv``,
     computed on first access; ``None`` during an episode). They are not put in ``infos``,
     whose keys (:data:`INFO_KEYS`) and shapes never change after the first reset. Every agent's
     info has ``action_mask``, ``invalid_action``, ``instructed`` (a new yield instruction took
@@ -381,7 +381,8 @@ class DQJLParallelEnv(RoadRendering, ParallelEnv, EzPickle):
 
     @property
     def episode_metrics(self) -> dict[str, Any] | None:
-        """SPEC 7 metrics of the episode that just ended (plain dict; ``None`` while running).
+        """docs/model.md §7 metrics of the episode that just ended (plain dict; ``None`` while
+        running).
 
         Computed on first access after the end (completing the EMV's drive can cost as much as
         dozens of steps), then cached until the next reset.
@@ -391,7 +392,7 @@ class DQJLParallelEnv(RoadRendering, ParallelEnv, EzPickle):
         return self._metrics
 
     def state(self) -> np.ndarray:
-        """The centralized ``(K, 6)`` float32 matrix ``[x, y, v, z, b*, l]`` (SPEC 6)."""
+        """The centralized ``(K, 6)`` float32 matrix ``[x, y, v, z, b*, l]`` (docs/model.md §6)."""
         if self._state is None:
             raise RuntimeError("state() called before reset(); call reset() first")
         return core.observation.central(self._state)[0]

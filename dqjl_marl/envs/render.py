@@ -328,7 +328,7 @@ def time_space_diagram(
         row: batch row to draw.
         ax_lanes: two axes to draw into (lane 0, lane 1); default: a new figure.
         title: title above the lane-0 panel.
-        metrics: the rollout's SPEC 7 metrics (``(B,)`` arrays as from
+        metrics: the rollout's docs/model.md §7 metrics (``(B,)`` arrays as from
             :func:`~dqjl_marl.policies.rollout`, or one episode's scalars). When given, the
             episode-end line is labelled (lane 0 cleared, collision, time limit) and, if
             ``emv_passing_time`` is later than the episode end, a thin dashed red line joins the

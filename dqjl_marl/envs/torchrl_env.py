@@ -1,7 +1,7 @@
 """Native batched TorchRL environment over the vectorised numpy core (the training fast path).
 
 Description:
-    The paper's centralized controller (SPEC 3, 5, 6) as a TorchRL ``EnvBase`` with
+    The paper's centralized controller (docs/model.md §3, §5, §6) as a TorchRL ``EnvBase`` with
     ``batch_size=[B]``: one :class:`dqjl_marl.core.State` of ``B`` rows is stepped at once, so
     ``B`` environments cost one vectorised core step. Independent of the Gymnasium env.
 
@@ -18,7 +18,8 @@ Observation Space:
     ``episode_return``, all ``(B, 1)``.
 
 Rewards:
-    ``reward`` ``(B, 1)``: ``-N_0`` per step, the collision reward on a collision (SPEC 5).
+    ``reward`` ``(B, 1)``: ``-N_0`` per step, the collision reward on a collision (docs/model.md
+    §5).
 
 Starting State:
     Random scenarios of the preset's training distribution; episode keys come from a numpy

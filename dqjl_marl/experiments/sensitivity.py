@@ -1,4 +1,5 @@
-"""The paper's SUMO sensitivity study (SPEC 11), in parallel, resumable and fault tolerant.
+"""The paper's SUMO sensitivity study (docs/model.md §11), in parallel, resumable and fault
+tolerant.
 
 ``run_study`` runs every (scenario, system) pair of a suite in SUMO:
 
@@ -40,7 +41,7 @@ import numpy as np
 
 from dqjl_marl.core.metrics import mean_ci, paired_reduction
 
-#: The paper's reference cell and its reported reduction (SPEC 11).
+#: The paper's reference cell and its reported reduction (docs/model.md §11).
 REFERENCE = {"v_b": 5.0, "spacing": 12.5, "paper_reduction_pct": 14.89}
 
 KEY_COLS = ("index", "cell", "seed", "n", "spacing", "v_b", "system")

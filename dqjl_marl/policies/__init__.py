@@ -1,4 +1,4 @@
-"""Numpy-only rule-based policies over the batched core state (SPEC 8).
+"""Numpy-only rule-based policies over the batched core state (docs/model.md §8).
 
 Never imports torch, gymnasium, pettingzoo, traci or matplotlib.
 """

@@ -7,7 +7,8 @@ rollouts of ``horizon`` steps: the candidate in the first step, then the ``safe_
 (rollout) controller over that base, re-planned every step, and everything runs as one batch of
 the core (``rows x candidates x samples`` replicas step together).
 
-Score of a rollout: the SPEC 5 reward summed over the horizon (``-N_0`` per step, the collision
+Score of a rollout: the docs/model.md §5 reward summed over the horizon (``-N_0`` per step, the
+collision
 reward ``-2000`` where a collision happens; ``collision_cost`` replaces the 2000 if given), plus a
 tie-breaker of ``emv_weight`` per metre of EMV progress at the horizon (default 1e-3: at most
 0.15 on the 150 m road, less than one step of one lane-0 vehicle). Decision rule:
@@ -98,7 +99,7 @@ class Planner(Policy):
         emv_weight: tie-breaker weight per metre of EMV progress.
         risk_prior: pseudo-count ``a`` of the collision-probability estimate of candidates other
             than ``none`` and ``safe``: ``(k + a) / (M + 2a)`` for ``k`` colliding samples out of
-            ``M`` (0 gives the plain sample mean, i.e. the SPEC expected return).
+            ``M`` (0 gives the plain sample mean, i.e. the expected return of docs/model.md §5).
         verify_samples: when a candidate that is not provably safe wins the first round, it is
             re-checked against the best safe one with this many rollouts and ``risk_prior``
             (0: no second round; then ``risk_prior`` applies to the first round).

@@ -66,7 +66,8 @@ def rollout(
 ) -> tuple[State, dict[str, np.ndarray], Trajectory | None]:
     """Run ``policy`` on every episode of ``state`` until all have ended.
 
-    Returns the final state, the SPEC 7 metrics ``(B,)`` and, with ``record``, the trajectory.
+    Returns the final state, the docs/model.md §7 metrics ``(B,)`` and, with ``record``, the
+    trajectory.
     """
     policy.reset(state, params, seed=seed)
     traj = Trajectory(params.dt) if record else None

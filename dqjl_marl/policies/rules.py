@@ -1,4 +1,4 @@
-"""Rule-based reference policies (SPEC 8), batched over the core state.
+"""Rule-based reference policies (docs/model.md §8), batched over the core state.
 
 A policy maps a batched :class:`~dqjl_marl.core.State` to a ``(B, K)`` bool array of yield
 instructions for this step. It is written against the core state only, so the Gymnasium and
@@ -49,7 +49,8 @@ class AllNow(Policy):
 
 
 class Siren(Policy):
-    """The paper's benchmark (SPEC 8): a vehicle is instructed at the first step in which it is
+    """The paper's benchmark (docs/model.md §8): a vehicle is instructed at the first step in
+    which it is
     ahead of the EMV (front beyond the EMV front), in either lane, with its rear within
     ``params.siren_range`` of the EMV's front. Lane 0 pulls over, lane 1 brakes.
     The rule is :func:`dqjl_marl.core.emv.siren_instructions`, which the dynamics also apply to

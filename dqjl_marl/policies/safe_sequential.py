@@ -1,6 +1,8 @@
-"""``safe_sequential``: a heuristic that is collision-free by construction under the SPEC dynamics.
+"""``safe_sequential``: a heuristic that is collision-free by construction under the model's
+dynamics.
 
-Why the obvious rules crash (SPEC 4, ``paper`` preset): a vehicle that is not yielding keeps
+Why the obvious rules crash (docs/model.md §4, ``paper`` preset): a vehicle that is not yielding
+keeps
 ``v_b`` for ever (no car-following), so any vehicle that brakes in front of an uninstructed
 follower is hit; reaction times are geometric (unbounded) and braking is noisy, so the place where
 a yielding vehicle stops is random with an unbounded spread; and a lane-0 vehicle pulls over at

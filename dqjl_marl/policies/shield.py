@@ -4,7 +4,7 @@ Two modes (``make_shield("rule")``, ``make_shield("rollout:0.05")``):
 
 - ``rule``: conservative and exact: an instruction passes only if the collision-free
   ``safe_sequential`` rule would give it now (:func:`safe_instructions`); everything else is
-  masked. Starting from a scenario of the SPEC, a shielded policy then never collides (the
+  masked. Starting from a scenario of docs/model.md §2, a shielded policy then never collides (the
   invariant of :mod:`dqjl_marl.policies.safe_sequential` holds), but it can only choose *when* to
   give the safe instructions, never anything bolder.
 - ``rollout:THRESHOLD``: the proposed instruction set of each episode is tried in ``n_samples``

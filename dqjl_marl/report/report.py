@@ -314,7 +314,8 @@ def _differences(rep: Report, comp: dict, summaries: dict, prof) -> None:
                           f"`{_short(s['policy'])}`)")
     items = [
         "**Learning curves.** The paper's DDQN and Dueling curves settle near -250; on the "
-        "SPEC's model the variants here learn to stop colliding and plateau near the score of "
+        "project's model (docs/model.md) the variants here learn to stop colliding and plateau "
+        "near the score of "
         "never instructing anybody (`none`): clearing lane 0 safely needs a long coordinated "
         "sequence of instructions, and epsilon-greedy exploration with a -2000 penalty at the "
         "first mistake converges to doing nothing (docs/results_dqn.md)."
@@ -331,7 +332,8 @@ def _differences(rep: Report, comp: dict, summaries: dict, prof) -> None:
         + " against siren over the evaluated MDP scenarios (docs/results_eval.md, "
         "docs/results_sumo.md).",
         "**The paper's model punishes yielding.** A vehicle that is not instructed keeps its "
-        "speed (SPEC), so the follower of a braking car crashes unless it is instructed too; "
+        "speed (docs/model.md §4), so the follower of a braking car crashes unless it is "
+        "instructed too; "
         "the siren benchmark itself collides in most MDP episodes. Compare passing times among "
         "policies with (near) zero collisions.",
         "**SUMO does not crash.** In SUMO the same scenarios are driven by Krauss car-following, "
@@ -347,8 +349,8 @@ def _differences(rep: Report, comp: dict, summaries: dict, prof) -> None:
            if prof.decentralized else "; this profile trains none."),
     ]
     b.append(("list", items))
-    b.append(("p", "Modelling choices that the SPEC settles differently from the paper "
-                   "(docs/model.md, 'Departures from the paper'):"))
+    b.append(("p", "Modelling choices that differ from the paper "
+                   "(docs/model.md §14, 'Departures from the paper'):"))
     b.append(("table", ("departures", _departures() or [
         "| paper | here | why |", "|---|---|---|",
         "| collision when `x_i + d < x_j - l_j` | `follower front + d > leader rear` | the "
@@ -374,9 +376,10 @@ def _departures() -> list[str] | None:
     if not path.is_file():
         return None
     text = path.read_text(encoding="utf-8")
-    head = text.find("## Departures from the paper")
-    if head < 0:
+    found = re.search(r"^## (?:\d+\. )?Departures from the paper", text, re.M)
+    if found is None:
         return None
+    head = found.start()
     lines = []
     for ln in text[head:].splitlines()[1:]:
         if ln.startswith("## "):

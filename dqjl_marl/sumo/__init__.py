@@ -1,4 +1,4 @@
-"""SUMO validation of the DQJL model (SPEC 11): the only package that imports SUMO.
+"""SUMO validation of the DQJL model (docs/model.md §11): the only package that imports SUMO.
 
 ``traci``, ``libsumo`` and ``sumolib`` come from the PyPI packages (``eclipse-sumo`` ships the
 ``sumo`` and ``netconvert`` binaries under ``sumo.SUMO_HOME``); they are imported lazily inside

@@ -1,4 +1,5 @@
-"""One SUMO episode from a core scenario (SPEC 11), returning the SPEC 7 metric names.
+"""One SUMO episode from a core scenario (docs/model.md §11), returning the docs/model.md §7
+metric names.
 
 How the core scenario is put into SUMO (the choices are documented in ``docs/results_sumo.md``):
 
@@ -279,7 +280,7 @@ class Controller:
 
 @dataclass
 class EpisodeResult:
-    """Metrics (SPEC 7 names where they make sense in SUMO) and the episode's records."""
+    """Metrics (docs/model.md §7 names where they make sense in SUMO) and the episode's records."""
 
     metrics: dict[str, float | int | bool]
     instructed_at: np.ndarray
@@ -360,7 +361,8 @@ def run_episode(
 
     # Insert the scenario (slot k is vehicle "v<k>", its own vType "t<k>").
     real = state.real[0]
-    unconnected = real & ~state.connected[0]  # rho < 1: these yield by the siren rule (SPEC 8)
+    # rho < 1: these yield by the siren rule (docs/model.md §8)
+    unconnected = real & ~state.connected[0]
     slots = np.nonzero(real)[0]
     ids = [f"v{k}" for k in range(K)]
     lane0 = state.lane[0].astype(int)

@@ -1,4 +1,5 @@
-"""The SUMO network of the validation (SPEC 11), built with ``netconvert`` into a cache folder.
+"""The SUMO network of the validation (docs/model.md §11), built with ``netconvert`` into a cache
+folder.
 
 Three straight two-lane edges in a row, all on the x axis::
 

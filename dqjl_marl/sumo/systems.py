@@ -1,7 +1,8 @@
-"""The systems compared in SUMO (SPEC 11), as controllers of :func:`harness.run_episode`.
+"""The systems compared in SUMO (docs/model.md §11), as controllers of :func:`harness.run_episode`.
 
 - ``none``: nobody is instructed (the EMV follows the traffic).
-- ``siren``: the paper's benchmark (SPEC 8) on the live SUMO state: a vehicle ahead of the EMV,
+- ``siren``: the paper's benchmark (docs/model.md §8) on the live SUMO state: a vehicle ahead of
+the EMV,
   in either lane, with its rear within ``R_s`` of the EMV's front is instructed (it is the core's
   :class:`~dqjl_marl.policies.Siren` rule applied to the SUMO state).
 - ``rl_replay``: the paper's method. The policy is rolled out in the MDP on the same scenario

@@ -1,4 +1,4 @@
-"""TorchRL recipes for the centralized DQN family (SPEC 10).
+"""TorchRL recipes for the centralized DQN family (docs/model.md §10).
 
 - :mod:`~dqjl_marl.train.config`: the strict recipe schema (``configs/train/*.yaml``).
 - :mod:`~dqjl_marl.train.variants`: ``dqn``, ``ddqn``, ``dueling``, ``d3qn``.

@@ -1,4 +1,4 @@
-"""The centralized DQN-family trainer (SPEC 10): reads top to bottom.
+"""The centralized DQN-family trainer (docs/model.md §10): reads top to bottom.
 
 env -> model -> loss -> buffer -> collector -> logger -> loop. The env is the vectorised numpy
 core itself (one :class:`~dqjl_marl.core.State` of ``num_envs`` rows, finished rows replaced by

@@ -395,7 +395,7 @@ class MarlTrainer:
             term = trans["next", G, "terminated"].squeeze(-1)
             trans["next", G, "mask"] = trans[G, "mask"] & ~term
         if bool(td["next", "done"]):
-            m = self.env._env.episode_metrics  # the ParallelEnv's SPEC 7 metrics (team return)
+            m = self.env._env.episode_metrics  # the ParallelEnv's metrics (model.md §7)
             self.td = None
             self._episode_end(m)
         else:

@@ -1,4 +1,5 @@
-"""Q-networks of the centralized controller (SPEC 10): the paper's MLP and its dueling form.
+"""Q-networks of the centralized controller (docs/model.md §10): the paper's MLP and its dueling
+form.
 
 Both take the raw ``(..., K, 6)`` SI observation of :func:`dqjl_marl.core.observation.central`
 and normalise it inside the model with fixed per-feature scales taken from the scenario

@@ -300,7 +300,7 @@ class TorchRLUpdater:
         self.loss_module.make_value_estimator(gamma=cfg.gamma)
         # HardUpdate copies when its counter (0, 1, ...) equals the interval, i.e. every
         # interval + 1 steps; interval = target_update - 1 gives a copy every target_update
-        # gradient steps, as SPEC 10 says (and as FastUpdater does).
+        # gradient steps, as docs/model.md §10 says (and as FastUpdater does).
         self.target_updater = HardUpdate(
             self.loss_module, value_network_update_interval=cfg.target_update - 1
         )

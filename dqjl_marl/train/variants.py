@@ -1,4 +1,4 @@
-"""The DQN family in one registry (SPEC 10): a loss flag and a network class per variant.
+"""The DQN family in one registry (docs/model.md §10): a loss flag and a network class per variant.
 
 ``dqn``: plain DQN; ``ddqn``: Double DQN (TorchRL ``DQNLoss(double_dqn=True)``, the online
 network picks the next action and the target network values it); ``dueling``: the dueling

@@ -1,4 +1,5 @@
-"""The yield time indicator ``T*`` (SPEC 10): roll the greedy policy out on one scenario."""
+"""The yield time indicator ``T*`` (docs/model.md §10): roll the greedy policy out on one
+scenario."""
 
 from __future__ import annotations
 
@@ -33,7 +34,7 @@ def yield_indicator(
 
     Returns a JSON-safe dict: ``policy``, ``scenario`` (exact description), ``dt``, ``T_star``
     (instruction step per vehicle, -1 if never), ``vehicles`` (slot, lane, x, length,
-    instruction_step, instruction_time_s) and ``metrics`` (SPEC 7; NaN as null).
+    instruction_step, instruction_time_s) and ``metrics`` (docs/model.md §7; NaN as null).
     """
     from dqjl_marl.train.policy import QPolicy, load_model
 

@@ -1,5 +1,5 @@
 """Partial connectivity (penetration rate ``rho``): only connected vehicles can be instructed,
-unconnected ones yield by the siren rule (docs/model.md, "Partial connectivity")."""
+unconnected ones yield by the siren rule (docs/model.md §12, "Partial connectivity")."""
 
 from __future__ import annotations
 

@@ -1,4 +1,5 @@
-"""Transition, reward and episode end (SPEC 3-5): hand-built situations and statistical checks.
+"""Transition, reward and episode end (docs/model.md §3-5): hand-built situations and statistical
+checks.
 
 The randomised invariants over whole episodes live in ``test_properties.py``.
 """

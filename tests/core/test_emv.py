@@ -1,4 +1,4 @@
-"""The emergency vehicle (SPEC 7): start, top speed, IDM drive, clamping, passing time."""
+"""The emergency vehicle (docs/model.md §7): start, top speed, IDM drive, clamping, passing time."""
 
 from __future__ import annotations
 

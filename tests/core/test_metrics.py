@@ -1,4 +1,4 @@
-"""Episode metrics and their aggregation (SPEC 7), against hand calculations."""
+"""Episode metrics and their aggregation (docs/model.md §7), against hand calculations."""
 
 from __future__ import annotations
 

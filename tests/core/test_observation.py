@@ -1,4 +1,5 @@
-"""Observation builders and masks (SPEC 6): shapes, feature order, padding, a hand example."""
+"""Observation builders and masks (docs/model.md §6): shapes, feature order, padding, a hand
+example."""
 
 from __future__ import annotations
 

@@ -1,6 +1,6 @@
 """Hypothesis property tests: physics invariants of every step, over random scenarios, presets
-and instruction sequences (SPEC 3-5 and 7). Each step is checked against an independent,
-brute-force reading of the SPEC."""
+and instruction sequences (docs/model.md §3-5 and §7). Each step is checked against an independent,
+brute-force reading of docs/model.md."""
 
 from __future__ import annotations
 
@@ -82,7 +82,8 @@ def check_step(prev: core.State, instr: np.ndarray, new: core.State, res: core.S
         np.testing.assert_array_equal(changed, must)
     else:
         # waiting means a lane-1 vehicle would be closer than d (pull-over comes before
-        # departure in the SPEC's order: lane-1 vehicles on the segment at the step's start)
+        # departure in the order of docs/model.md §4: lane-1 vehicles on the segment at the step's
+        # start)
         waiting = act & lv & new.z & (new.lane == 0) & (new.v == 0)
         d = params.safety_gap
         xk, lk = new.x[:, :, None], new.length[:, :, None]
@@ -107,7 +108,7 @@ def check_step(prev: core.State, instr: np.ndarray, new: core.State, res: core.S
     assert not (new.z[pad] | new.departed[pad] | new.crashed[pad]).any()
     assert (new.lane[pad] == 0).all() and (new.instructed_at[pad] == -1).all()
 
-    # Collision: exactly the SPEC's inequality, over all pairs.
+    # Collision: exactly the inequality of docs/model.md §4.6, over all pairs.
     hit = brute_collision(new, params.safety_gap) & live
     np.testing.assert_array_equal(res.collision, hit)
     assert (new.crashed >= prev.crashed).all()

@@ -1,4 +1,5 @@
-"""Scenario generation (SPEC 2): random draws, spacing, exact scenarios and every bad input."""
+"""Scenario generation (docs/model.md §2): random draws, spacing, exact scenarios and every bad
+input."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""Rule-based reference policies (SPEC 8) and the policy registry."""
+"""Rule-based reference policies (docs/model.md §8) and the policy registry."""
 
 from __future__ import annotations
 

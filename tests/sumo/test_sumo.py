@@ -1,4 +1,5 @@
-"""SUMO harness acceptance tests (SPEC 11) with SUMO from the pip packages, a few episodes each."""
+"""SUMO harness acceptance tests (docs/model.md §11) with SUMO from the pip packages, a few
+episodes each."""
 
 from __future__ import annotations
 

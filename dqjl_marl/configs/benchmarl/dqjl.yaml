@@ -8,7 +8,7 @@
 # (the K x 6 centralized matrix) for centralized critics and mixers (MAPPO, QMIX, VDN...).
 preset: paper              # scenario preset (paper, realistic, su2020ev_code, ...) or a preset YAML path
 observation: local         # local: 20 own/neighbour/EMV features per agent; global: flattened K x 6 matrix + one-hot slot
-reward: team               # team: every agent gets the SPEC reward -N_0 (-2000 on a collision); individual: own lane-0 / collision terms
+reward: team               # team: every agent gets the model's reward -N_0 (-2000 on a collision); individual: own lane-0 / collision terms
 max_yields_per_step: null  # null: no limit; an integer m >= 0 keeps only the m most downstream yield requests per step
 max_cycles: null           # null: the preset's step limit T_max; an integer >= 1 caps the episode (and BenchMARL's evaluation rollouts)
 overrides: {}              # Params overrides of the preset (e.g. {n_max: 10, speed_min: 5.0}); unknown names are an error

@@ -1,4 +1,4 @@
-# The authors' later multi-agent code (SPEC 9): L 200 m, dt 0.5 s, K 18, gap-checked pull-over.
+# The authors' later multi-agent code (docs/model.md §9): L 200 m, dt 0.5 s, K 18, gap-checked pull-over.
 # Everything else as `paper`; n_max follows K. Every key is required.
 name: multi_agent_dqjl_code
 road_length: 200.0        # L [m]

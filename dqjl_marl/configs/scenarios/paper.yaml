@@ -1,4 +1,4 @@
-# The paper's MDP (Su, Shi, Jin, Chow, TRB 2021) exactly as SPEC.md sections 1-9 define it.
+# The paper's MDP (Su, Shi, Jin, Chow, TRB 2021) exactly as docs/model.md §1-9 define it.
 # Every key is required; unknown keys are errors. Units in brackets.
 name: paper
 road_length: 150.0        # L [m], two-lane study segment

@@ -1,4 +1,4 @@
-# `paper` with IDM car-following and gap-checked pull-overs: closer to what SUMO does (SPEC 9).
+# `paper` with IDM car-following and gap-checked pull-overs: closer to what SUMO does (docs/model.md §9).
 # Results are always reported for `paper`, and for `realistic` beside it. Every key is required.
 name: realistic
 road_length: 150.0        # L [m], two-lane study segment
@@ -23,7 +23,7 @@ max_steps: null           # null: the paper's bound T_max = ceil(L / (v_b dt))
 lane0_reward: -1.0        # reward per on-segment lane-0 vehicle per step
 collision_reward: -2000.0 # reward of a step with a collision (replaces the lane-0 term)
 terminate_on_collision: true  # end the episode (terminated) at the first collision
-car_following: idm        # IDM behind the same-lane leader (SPEC 4.3)
+car_following: idm        # IDM behind the same-lane leader (docs/model.md §4.3)
 idm_accel: 1.5            # IDM a [m/s^2] (used when car_following: idm)
 idm_min_gap: 1.0          # IDM s0 [m]
 idm_headway: 1.0          # IDM T [s]

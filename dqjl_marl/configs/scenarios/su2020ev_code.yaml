@@ -1,4 +1,4 @@
-# The authors' first code (SPEC 9): L 100 m, dt 0.25 s, K 15, sigma 0.5 / 0.3.
+# The authors' first code (docs/model.md §9): L 100 m, dt 0.25 s, K 15, sigma 0.5 / 0.3.
 # Everything else as `paper`; n_max follows K. Every key is required.
 name: su2020ev_code
 road_length: 100.0        # L [m]

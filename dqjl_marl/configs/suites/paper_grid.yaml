@@ -1,4 +1,4 @@
-# The paper's sensitivity grid (SPEC 11): spacing L/n over both lanes times background speed.
+# The paper's sensitivity grid (docs/model.md §11): spacing L/n over both lanes times background speed.
 # 8 spacings x 7 speeds = 56 cells, 30 scenarios per cell (the paper ran 5), fixed seeds.
 name: paper_grid
 description: spacing 7.5-18.75 m/veh (n = 20..8) x v_b 2-8 m/s, 30 scenarios per cell

@@ -8,7 +8,7 @@ learner: vdn                  # iql | vdn | qmix (value-based) | mappo | ippo (c
 scenario: paper               # scenario preset (paper, realistic, ...) or a preset YAML path
 env_overrides: {}             # scenario parameter overrides, e.g. {rho: 0.5} (training and final eval)
 observation: local            # local (20 features, decentralized execution) | global (7K: full matrix + slot one-hot)
-reward: team                  # team (every agent gets the SPEC reward) | individual (own lane-0 / collision part)
+reward: team                  # team (every agent gets the model's reward) | individual (own lane-0 / collision part)
 seed: 0                       # seeds episode keys, exploration, network init and replay sampling
 episodes: 1000                # budget: stop after this many finished episodes
 gamma: 0.99                   # discount

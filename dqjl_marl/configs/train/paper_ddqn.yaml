@@ -1,4 +1,4 @@
-# The paper's recipe (SPEC 10) for Double DQN: one env, one gradient step per env step.
+# The paper's recipe (docs/model.md §10) for Double DQN: one env, one gradient step per env step.
 # `dqjl train --config configs/train/paper_ddqn.yaml [key=value ...]`. Every key is required.
 recipe: paper                # recipe name in tables and figures
 variant: ddqn           # dqn | ddqn (Double: DQNLoss(double_dqn=True)) | dueling (network) | d3qn
