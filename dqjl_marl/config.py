@@ -78,7 +78,7 @@ _StrictLoader.add_constructor(
 
 def load_yaml(text: str) -> Any:
     """``yaml.safe_load`` that refuses duplicate mapping keys (a ``yaml.YAMLError``)."""
-    return yaml.load(text, Loader=_StrictLoader)  # noqa: S506 - a SafeLoader subclass
+    return yaml.load(text, Loader=_StrictLoader)  # a SafeLoader subclass: safe
 
 
 def read_yaml(path: str | Path) -> dict[str, Any]:

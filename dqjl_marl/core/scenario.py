@@ -14,6 +14,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import yaml
 
 from dqjl_marl.config import ConfigError, load_yaml
 from dqjl_marl.core import rng

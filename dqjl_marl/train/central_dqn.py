@@ -44,6 +44,7 @@ from dqjl_marl import core
 from dqjl_marl.config import ConfigError, from_mapping, override, read_yaml, to_dict
 from dqjl_marl.core.params import Params, load_preset, make_params
 from dqjl_marl.core.state import FIELDS, State
+from dqjl_marl.folder_lock import lock_folder
 from dqjl_marl.train import checkpoint as ckpt
 from dqjl_marl.train.buffer import ReplayBuffer
 from dqjl_marl.train.config import TrainConfig
@@ -55,7 +56,16 @@ METRIC_COLUMNS = (
     "epsilon", "loss", "wall_s",
 )
 RESUME_OVERRIDABLE = ("episodes", "progress", "eval_episodes", "logger", "threads")
-"""Config keys a resumed run may change (``dqjl train --resume RUN episodes=4000``)."""
+"""Config keys a resumed run may change (``dqjl train --resume RUN episodes=4000``), as an
+override or by an edit of the run's ``config.yaml``; any other change is an error."""
+WEIGHT_LIMIT = 1e6
+"""A learned weight above this in absolute value (or a NaN/inf one) stops training: the
+networks of these recipes (inputs scaled to about [0, 1], returns of about -10^4) keep their
+weights within a few hundred."""
+
+
+class TrainingDiverged(ValueError):
+    """A non-finite loss or exploding weights: training stopped, the run is not complete."""
 
 
 class TrainingInterrupted(KeyboardInterrupt):
@@ -161,6 +171,8 @@ class MetricsLog:
             self.file.truncate(truncate_at)
             self.file.seek(truncate_at)
         self.writer = csv.writer(self.file, lineterminator="\n")
+        self.bad_loss: tuple[int, float] | None = None
+        """``(update, loss)`` of the first non-finite loss logged (the trainers stop on it)."""
         self.tb = None
         if tensorboard:
             try:
@@ -191,6 +203,8 @@ class MetricsLog:
         self, ep: int, env_step: int, upd: int, eps: float, loss: float, wall_s: float
     ) -> None:
         nan = float("nan")
+        if self.bad_loss is None and not math.isfinite(loss):
+            self.bad_loss = (upd, loss)
         self.writer.writerow([_fmt(v) for v in (
             "update", ep, env_step, upd, nan, nan, nan, "", eps, loss, round(wall_s, 3))])
         if self.tb is not None:
@@ -263,19 +277,31 @@ class CentralDQNTrainer:
         self._stop = False
 
         # run folder and logger --------------------------------------------------------------
+        self._open_run_folder(run_dir, resume)
+
+    def _open_run_folder(self, run_dir: Path | None, resume: bool) -> None:
+        """Check every input that the loop or the final evaluation will use, lock the run
+        folder against a second writer, restore the checkpoint (``resume``), write
+        ``config.yaml`` and open the logger. Shared with the multi-agent trainer."""
+        cfg = self.cfg
         self.run_dir = Path(run_dir) if run_dir is not None else default_run_dir(cfg, self.params)
+        check_run_inputs(cfg, self.run_dir)
         self.ckpt_dir = self.run_dir / "checkpoints"
-        truncate_at = None
-        if resume:
-            truncate_at = self._restore(ckpt.load(self.ckpt_dir / "last.pt"))
-        else:
-            if (self.run_dir / "metrics.csv").exists():
+        self._lock = lock_folder(self.run_dir, "run folder")
+        try:
+            truncate_at = None
+            if resume:
+                truncate_at = self._restore(ckpt.load(self.ckpt_dir / "last.pt",
+                                                      self.CHECKPOINT_FORMAT))
+            elif (self.run_dir / "metrics.csv").exists():
                 raise ValueError(f"run folder {self.run_dir} already holds a run; use --resume")
-            self.run_dir.mkdir(parents=True, exist_ok=True)
-        write_text_atomic(
-            self.run_dir / "config.yaml", yaml.safe_dump(to_dict(cfg), sort_keys=False)
-        )
-        self.log = MetricsLog(self.run_dir, cfg.logger == "tensorboard", truncate_at)
+            write_text_atomic(
+                self.run_dir / "config.yaml", yaml.safe_dump(to_dict(cfg), sort_keys=False)
+            )
+            self.log = MetricsLog(self.run_dir, cfg.logger == "tensorboard", truncate_at)
+        except BaseException:
+            self._lock.release()
+            raise
 
     # --- env helpers ----------------------------------------------------------------------------
     def _fresh_states(self) -> State:
@@ -312,26 +338,68 @@ class CentralDQNTrainer:
             while self.episodes_done < cfg.episodes:
                 n_before = self.episodes_done
                 step()
+                if self.log.bad_loss is not None or not math.isfinite(self.loss_sum):
+                    self._diverged("a non-finite loss")
                 if bar is not None and self.episodes_done != n_before:
                     bar.set_postfix(postfix(), refresh=False)
                     bar.update(min(self.episodes_done, cfg.episodes) - min(n_before, cfg.episodes))
                 if self.episodes_done >= next_ckpt and self.episodes_done < cfg.episodes:
                     self._tick()
+                    self._check_weights()
                     self.save_checkpoint()
                     next_ckpt = (self.episodes_done // cfg.checkpoint_every + 1) * \
                         cfg.checkpoint_every
                 if self._stop:
                     self._tick()
+                    self._check_weights()
                     self.save_checkpoint()
                     raise TrainingInterrupted(self.run_dir)
             self._tick()
+            self._check_weights()
             self.save_checkpoint()
+        except BaseException:
+            self._lock.release()
+            raise
         finally:
             if bar is not None:
                 bar.close()
             self._restore_sigint(old_handler)
             self.log.flush()
-        return self.finish()
+        try:
+            return self.finish()
+        finally:
+            self._lock.release()
+
+    # --- divergence guard ---------------------------------------------------------------------
+    def _weights(self):
+        """The learned parameters the divergence guard watches."""
+        return self.model.parameters()
+
+    def _check_weights(self) -> None:
+        """Stop with :class:`TrainingDiverged` on a NaN, infinite or exploding weight (checked
+        before every checkpoint, so no checkpoint ever holds one)."""
+        with torch.no_grad():
+            for p in self._weights():
+                if not bool(torch.isfinite(p).all()):
+                    self._diverged("a non-finite weight")
+                if float(p.abs().max()) > WEIGHT_LIMIT:
+                    self._diverged(f"a weight above {WEIGHT_LIMIT:g} in absolute value")
+
+    def _diverged(self, what: str) -> None:
+        """Record the failure in ``summary.json`` (``complete: false``) and stop. The last good
+        checkpoint is kept; ``metrics.csv`` keeps the rows up to the failure."""
+        cfg = self.cfg
+        bad = self.log.bad_loss
+        where = (f"at gradient step {bad[0]} (loss {bad[1]!r})" if bad is not None
+                 else f"after {self.episodes_done} episodes")
+        msg = (f"training diverged {where}: {what}. The run in {self.run_dir} is not complete; "
+               f"lower lr (now {cfg.lr:g}) or set grad_clip (now {cfg.grad_clip}) and start a "
+               "new run")
+        self.log.flush()
+        summary = {"complete": False, "failed": msg, "run_dir": str(self.run_dir),
+                   "episodes": self.episodes_done, "env_steps": self.env_steps}
+        write_text_atomic(self.run_dir / "summary.json", json.dumps(summary, indent=2))
+        raise TrainingDiverged(msg)
 
     def _tick(self) -> None:
         """Add the wall time since the last tick to ``wall_s``."""
@@ -517,6 +585,36 @@ def read_run_config(run_dir: Path, schema: type):
     return from_mapping(schema, data, source=str(path))
 
 
+def check_run_inputs(cfg: Any, run_dir: Path | None = None) -> None:
+    """Every input the run will need, checked before its first step (a ConfigError naming the
+    key): the scenario (already built by the trainer), the final evaluation's suite and size,
+    and the output paths (``out_dir``, the run folder)."""
+    from dqjl_marl.experiments.suites import load_suite
+
+    if cfg.eval_episodes > 0:
+        try:
+            suite = load_suite(cfg.eval_suite)
+        except ConfigError as exc:
+            raise ConfigError(f"config key 'eval_suite' = {cfg.eval_suite!r}: {exc}") from None
+        if cfg.eval_episodes > len(suite):
+            raise ConfigError(
+                f"config key 'eval_episodes' = {cfg.eval_episodes} is invalid; valid: 0 .. "
+                f"{len(suite)} (suite {suite.name!r} has {len(suite)} scenarios)"
+            )
+    out = Path(cfg.out_dir)
+    if out.exists() and not out.is_dir():
+        raise ConfigError(f"config key 'out_dir' = {cfg.out_dir!r} is a file; valid: a folder")
+    if run_dir is not None:
+        run_dir = Path(run_dir)
+        if run_dir.exists() and not run_dir.is_dir():
+            raise ConfigError(f"run folder {str(run_dir)!r} is a file; valid: a folder")
+        for parent in run_dir.parents:
+            if parent.exists() and not parent.is_dir():
+                raise ConfigError(
+                    f"run folder {str(run_dir)!r} is inside {str(parent)!r}, which is a file"
+                )
+
+
 def load_run_config(run_dir: Path) -> TrainConfig:
     """The resolved config of a centralized run folder (strict)."""
     return read_run_config(run_dir, TrainConfig)
@@ -536,6 +634,67 @@ def resume_config(cfg, overrides: dict[str, Any] | None):
     return override(cfg, overrides, source="resume overrides")
 
 
+RESUME_LOG = "resumes.json"
+"""A run folder's record of the resumes that changed its config: a list of ``{"episode",
+"changed": {key: [old, new]}}``."""
+
+
+def prepare_resume(run_dir: Path, schema: type, fmt: str,
+                   overrides: dict[str, Any] | None = None) -> tuple[Any, bool]:
+    """The config to resume ``run_dir`` with, and whether there is a checkpoint to resume from.
+
+    The checkpoint's stored config is the truth; the folder's ``config.yaml`` (which a user may
+    have edited) and the ``overrides`` are compared with it: a change of a key that a resume
+    can honour (:data:`RESUME_OVERRIDABLE`; ``episodes`` no lower than the episodes done) is
+    applied and recorded in :data:`RESUME_LOG`, any other change is a ConfigError naming the
+    key, both values and where the new one came from. A run killed before its first
+    checkpoint has nothing to resume: it starts again from scratch in the same folder (the
+    partial ``metrics.csv`` is replaced).
+    """
+    run_dir = Path(run_dir)
+    folder_cfg = read_run_config(run_dir, schema)
+    last = run_dir / "checkpoints" / "last.pt"
+    if not last.is_file():
+        cfg = resume_config(folder_cfg, overrides)
+        if (run_dir / "metrics.csv").exists():
+            (run_dir / "metrics.csv").unlink()
+        return cfg, False
+    data = ckpt.load(last, fmt)
+    stored_data = dict(data.get("config") or {})
+    stored_data.setdefault("env_overrides", {})
+    stored = from_mapping(schema, stored_data, source=f"{last} (the config it was trained with)")
+    old, new = to_dict(stored), to_dict(folder_cfg)
+    changed = {k: ("config.yaml", new[k]) for k in old if new[k] != old[k]}
+    for k, v in (overrides or {}).items():
+        changed[k] = ("the command line", v)
+    bad = [k for k in changed if k.partition(".")[0] not in RESUME_OVERRIDABLE]
+    if bad:
+        detail = "; ".join(
+            f"{k}: {old.get(k.partition('.')[0])!r} in the checkpoint, {changed[k][1]!r} in "
+            f"{changed[k][0]}" for k in bad
+        )
+        raise ConfigError(
+            f"config key(s) {', '.join(bad)} cannot change on resume ({detail}); allowed: "
+            f"{', '.join(RESUME_OVERRIDABLE)}. Undo the edit of {run_dir / 'config.yaml'} or "
+            "start a new run"
+        )
+    cfg = override(stored, {k: v for k, (_, v) in changed.items()}, source="resume")
+    done = int(data["counters"]["episodes_done"])
+    if cfg.episodes < done:
+        src = changed.get("episodes", ("",))[0]
+        raise ConfigError(
+            f"config key 'episodes' = {cfg.episodes} (from {src}) is invalid on resume: the "
+            f"run has already trained {done} episodes; valid: >= {done}"
+        )
+    diff = {k: [old[k], v] for k, v in to_dict(cfg).items() if v != old[k]}
+    if diff:
+        log_path = run_dir / RESUME_LOG
+        history = json.loads(log_path.read_text()) if log_path.is_file() else []
+        history.append({"episode": done, "changed": diff})
+        write_text_atomic(log_path, json.dumps(history, indent=2))
+    return cfg, True
+
+
 def is_complete(run_dir: Path) -> bool:
     path = Path(run_dir) / "summary.json"
     if not path.is_file():
@@ -552,7 +711,18 @@ def train(cfg: TrainConfig, run_dir: Path | None = None) -> dict[str, Any]:
 
 
 def resume(run_dir: Path, overrides: dict[str, Any] | None = None) -> dict[str, Any]:
-    """Continue ``run_dir`` from its last checkpoint (optionally with a larger budget)."""
+    """Continue ``run_dir`` from its last checkpoint (optionally with a larger budget; see
+    :func:`prepare_resume`), or start it again when it has none yet."""
+    return resume_with(CentralDQNTrainer, TrainConfig, run_dir, overrides)
+
+
+def resume_with(trainer: type, schema: type, run_dir: Path,
+                overrides: dict[str, Any] | None = None) -> dict[str, Any]:
+    """:func:`prepare_resume`, then ``trainer(cfg, run_dir, resume=...).run()``, holding the
+    run folder's lock throughout (both trainers' ``resume``)."""
     run_dir = Path(run_dir)
-    cfg = resume_config(load_run_config(run_dir), overrides)
-    return CentralDQNTrainer(cfg, run_dir, resume=True).run()
+    if not (run_dir / "config.yaml").is_file():
+        raise ValueError(f"{run_dir} is not a training run folder (no config.yaml)")
+    with lock_folder(run_dir, "run folder"):
+        cfg, has_ckpt = prepare_resume(run_dir, schema, trainer.CHECKPOINT_FORMAT, overrides)
+        return trainer(cfg, run_dir, resume=has_ckpt).run()

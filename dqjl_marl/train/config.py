@@ -106,6 +106,7 @@ def check_shared_fields(cfg: Any):
     schema's own fields."""
     need = field_checker(cfg)
     check_env_overrides(cfg.env_overrides)
+    need(cfg.seed >= 0, "seed", "an integer >= 0")
     need(cfg.episodes >= 1, "episodes", ">= 1")
     need(cfg.buffer_size >= 1, "buffer_size", ">= 1")
     need(1 <= cfg.batch_size <= cfg.buffer_size, "batch_size", "in [1, buffer_size]")

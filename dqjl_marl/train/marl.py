@@ -39,7 +39,6 @@ from typing import Any
 
 import numpy as np
 import torch
-import yaml
 from torch import nn
 
 from dqjl_marl import core
@@ -49,10 +48,8 @@ from dqjl_marl.policies.rules import Policy
 from dqjl_marl.train import checkpoint as ckpt
 from dqjl_marl.train.central_dqn import (
     CentralDQNTrainer,
-    MetricsLog,
-    default_run_dir,
     read_run_config,
-    resume_config,
+    resume_with,
     scenario_params,
     write_text_atomic,
 )
@@ -325,20 +322,8 @@ class MarlTrainer:
         self._stop = False
         self.collect_s = self.update_s = 0.0
 
-        # run folder and logger -------------------------------------------------------------
-        self.run_dir = Path(run_dir) if run_dir is not None else default_run_dir(cfg, self.params)
-        self.ckpt_dir = self.run_dir / "checkpoints"
-        truncate_at = None
-        if resume:
-            truncate_at = self._restore(ckpt.load(self.ckpt_dir / "last.pt", ckpt.MARL_FORMAT))
-        else:
-            if (self.run_dir / "metrics.csv").exists():
-                raise ValueError(f"run folder {self.run_dir} already holds a run; use --resume")
-            self.run_dir.mkdir(parents=True, exist_ok=True)
-        write_text_atomic(
-            self.run_dir / "config.yaml", yaml.safe_dump(to_dict(cfg), sort_keys=False)
-        )
-        self.log = MetricsLog(self.run_dir, cfg.logger == "tensorboard", truncate_at)
+        # run folder and logger (input checks, lock, restore: the centralized trainer's) -----
+        self._open_run_folder(run_dir, resume)
 
     # the centralized trainer's wall clock and Ctrl-C handling ------------------------------
     _tick = CentralDQNTrainer._tick
@@ -346,6 +331,13 @@ class MarlTrainer:
     request_stop = CentralDQNTrainer.request_stop
     _install_sigint = CentralDQNTrainer._install_sigint
     _restore_sigint = staticmethod(CentralDQNTrainer._restore_sigint)
+    _open_run_folder = CentralDQNTrainer._open_run_folder
+    # divergence guard: the same checks on the loss module's parameters (all networks)
+    _check_weights = CentralDQNTrainer._check_weights
+    _diverged = CentralDQNTrainer._diverged
+
+    def _weights(self):
+        return self.loss.parameters()
 
     # --- helpers --------------------------------------------------------------------------
     def epsilon(self) -> float:
@@ -644,6 +636,4 @@ def train(cfg: MarlConfig, run_dir: Path | None = None) -> dict[str, Any]:
 
 def resume(run_dir: Path, overrides: dict[str, Any] | None = None) -> dict[str, Any]:
     """Continue ``run_dir`` from its last checkpoint (optionally with a larger budget)."""
-    run_dir = Path(run_dir)
-    cfg = resume_config(load_run_config(run_dir), overrides)
-    return MarlTrainer(cfg, run_dir, resume=True).run()
+    return resume_with(MarlTrainer, MarlConfig, run_dir, overrides)
