@@ -9,6 +9,9 @@ with the PettingZoo env (:mod:`dqjl_marl.envs.parallel`).
 
 from __future__ import annotations
 
+import dataclasses
+import difflib
+import warnings
 from collections.abc import Mapping
 from typing import Any, ClassVar
 
@@ -17,6 +20,7 @@ import numpy as np
 from gymnasium import spaces
 
 from dqjl_marl import core
+from dqjl_marl.config import ConfigError
 from dqjl_marl.core.metrics import row as metrics_row
 from dqjl_marl.core.scenario import ScenarioError
 
@@ -24,6 +28,55 @@ from dqjl_marl.core.scenario import ScenarioError
 RESET_OPTIONS = ("n", "v_b", "spacing", "scenario")
 
 RENDER_MODES = ("human", "rgb_array")
+
+
+class UnknownArgumentError(ConfigError, TypeError):
+    """An env constructor got a keyword that is neither its own argument nor a scenario
+    parameter. A ``TypeError`` as Python's own "unexpected keyword argument" (TorchRL's
+    ``GymEnv`` probes with ``frameskip`` and drops it on exactly that error), and a
+    ``ConfigError`` (a ``ValueError``) as every other bad scenario input."""
+
+
+def env_params(env: str, own: tuple[str, ...], preset: Any, overrides: Mapping[str, Any]):
+    """``core.make_params(preset, **overrides)``; an override that is not a scenario parameter
+    is an :class:`UnknownArgumentError` naming it and what is valid."""
+    fields = {f.name for f in dataclasses.fields(core.Params) if f.init}
+    unknown = sorted(set(overrides) - fields)
+    if unknown:
+        close = difflib.get_close_matches(unknown[0], [*own, *fields], n=1)
+        hint = f" (did you mean {close[0]!r}?)" if close else ""
+        raise UnknownArgumentError(
+            f"{env}() got an unexpected keyword argument {unknown[0]!r}{hint}"
+            + (f" and {unknown[1:]}" if len(unknown) > 1 else "")
+            + f"; valid: {', '.join(own)} and the scenario parameters of core.Params"
+            f" ({', '.join(sorted(fields))})"
+        )
+    return core.make_params(preset, **overrides)
+
+
+def split_reset_options(options: Mapping[str, Any]) -> dict[str, Any]:
+    """The ``options`` keys a reset understands (:data:`RESET_OPTIONS`). An unknown key close
+    to a valid one (``"vb"``, ``"V_b"``, ``"scenarios"``) is a misspelling: ``ValueError``
+    naming it and the valid keys. Any other unknown key (PettingZoo's checkers probe with
+    ``{"options": 1}``) is ignored with a warning."""
+    unknown = sorted(set(options) - set(RESET_OPTIONS), key=str)
+    if not unknown:
+        return dict(options)
+    lower = {k.lower(): k for k in RESET_OPTIONS}
+    for key in unknown:
+        text = str(key)
+        close = difflib.get_close_matches(text, RESET_OPTIONS, n=1, cutoff=0.6)
+        guess = close[0] if close else lower.get(text.lower().replace("-", "_"))
+        if guess is not None:
+            raise ValueError(
+                f"unknown reset option {key!r} (did you mean {guess!r}?); valid: "
+                f"{list(RESET_OPTIONS)}"
+            )
+    warnings.warn(
+        f"ignoring unknown reset option(s) {unknown}; valid: {list(RESET_OPTIONS)}",
+        UserWarning, stacklevel=4,
+    )
+    return {k: v for k, v in options.items() if k in RESET_OPTIONS}
 
 
 def check_action(action: Any, n: int, what: str = "action") -> int:
@@ -59,16 +112,17 @@ def initial_state(
     (the episode key still seeds the reaction and braking noise).
 
     Raises:
-        ValueError: unknown option keys, ``scenario`` combined with a cell, or an infeasible or
+        ValueError: a misspelt option key (:func:`split_reset_options`; other unknown keys
+            are ignored with a warning), ``scenario`` combined with a cell, or an infeasible or
             invalid scenario (:class:`dqjl_marl.core.ScenarioError`).
     """
     if not options:
         return core.sample(params, key)
     if not isinstance(options, Mapping):
         raise ValueError(f"reset options must be a mapping, got {type(options).__name__}")
-    unknown = sorted(set(options) - set(RESET_OPTIONS))
-    if unknown:
-        raise ValueError(f"unknown reset option(s) {unknown}; valid: {list(RESET_OPTIONS)}")
+    options = split_reset_options(options)
+    if not options:
+        return core.sample(params, key)
     if "scenario" in options:
         extra = sorted(set(options) - {"scenario"})
         if extra:
@@ -220,7 +274,9 @@ class CentralEnv(RoadRendering, gym.Env):
     - ``{"scenario": {"x": [...], "lane": [...], "length": [...], "b_star": [...], "v_b": 5.0}}``:
       that exact scenario (stored in canonical slot order).
 
-    Unknown option keys, infeasible scenarios and NaN/negative values raise ``ValueError``.
+    A misspelt option key (``"vb"``, ``"N"``), infeasible scenarios and NaN/negative values
+    raise ``ValueError``; any other unknown key is ignored with a ``UserWarning`` (Gymnasium's
+    and PettingZoo's checkers probe ``reset`` with made-up options).
 
     ## Episode End
 
@@ -261,8 +317,10 @@ class CentralEnv(RoadRendering, gym.Env):
       end (default True). False is much cheaper after collisions and truncations (use it for
       training throughput) and leaves NaN when the EMV is not through yet.
     - ``**overrides``: any :class:`dqjl_marl.core.Params` field, validated by
-      :func:`dqjl_marl.core.make_params` (an unknown key or a bad value is a ``ConfigError``, a
-      ``ValueError``).
+      :func:`dqjl_marl.core.make_params` (a bad value is a ``ConfigError``, a ``ValueError``;
+      an unknown keyword is an :class:`UnknownArgumentError`, both a ``ConfigError`` and a
+      ``TypeError`` as Python's "unexpected keyword argument", which TorchRL's ``GymEnv``
+      relies on: ``torchrl.envs.GymEnv("dqjl/Central-v0")`` works).
 
     Gymnasium 1.4 has no plugin entry points: the id exists once ``dqjl_marl.envs`` has been
     imported (``import dqjl_marl.envs`` or ``gym.register_envs(dqjl_marl.envs)``), or in one
@@ -279,7 +337,8 @@ class CentralEnv(RoadRendering, gym.Env):
         complete_emv: bool = True,
         **overrides: Any,
     ) -> None:
-        self.params = core.make_params(preset, **overrides)
+        self.params = env_params("CentralEnv", ("preset", "render_mode", "complete_emv"),
+                                 preset, overrides)
         if render_mode is not None and render_mode not in RENDER_MODES:
             raise ValueError(
                 f"render_mode = {render_mode!r} is invalid; valid: None, {', '.join(RENDER_MODES)}"

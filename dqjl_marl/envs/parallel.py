@@ -13,6 +13,7 @@ See :class:`DQJLParallelEnv` for spaces, rewards, masks and episode end.
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from typing import Any, ClassVar
 
 import numpy as np
@@ -29,6 +30,7 @@ from dqjl_marl.envs.central import (
     RoadRendering,
     central_observation_space,
     check_action,
+    env_params,
     final_metrics,
     initial_state,
 )
@@ -97,7 +99,8 @@ class DQJLParallelEnv(RoadRendering, ParallelEnv, EzPickle):
     no-op with ``info[agent]["invalid_action"] = True``. Actions of possible agents that are not
     in ``agents`` are ignored (TorchRL sends one for every agent); a live agent without an
     action continues. An unknown agent name, or an action that is not an integer 0/1 (a bool,
-    a float, 2), raises ``ValueError``.
+    a float, 2), raises ``ValueError``; ``actions`` that are not a mapping (a list) raise
+    ``TypeError``.
 
     ## Observation Space
 
@@ -124,7 +127,9 @@ class DQJLParallelEnv(RoadRendering, ParallelEnv, EzPickle):
 
     As :class:`~dqjl_marl.envs.central.CentralEnv`: ``reset(seed=...)`` seeds ``np_random`` and
     draws the episode key from it; ``options`` ``{"n", "v_b"}`` / ``{"spacing", "v_b"}`` /
-    ``{"scenario": {...}}`` choose the cell or the exact scenario; unknown keys raise.
+    ``{"scenario": {...}}`` choose the cell or the exact scenario; a misspelt key (``"vb"``)
+    raises ``ValueError``, another unknown key is ignored with a ``UserWarning`` (PettingZoo's
+    ``parallel_api_test`` and ``api_test`` probe with ``{"options": 1}``).
     The reset observation and info dicts are keyed by ``agents``; looking up a padding slot's
     name in them also works (its zero observation and info), which TorchRL needs.
 
@@ -185,7 +190,12 @@ class DQJLParallelEnv(RoadRendering, ParallelEnv, EzPickle):
             complete_emv=complete_emv,
             **overrides,
         )
-        self.params = params = core.make_params(preset, **overrides)
+        self.params = params = env_params(
+            "DQJLParallelEnv",
+            ("preset", "observation", "reward", "max_yields_per_step", "max_cycles",
+             "render_mode", "complete_emv"),
+            preset, overrides,
+        )
         if observation not in OBSERVATIONS:
             raise ValueError(f"observation = {observation!r} is invalid; valid: {OBSERVATIONS}")
         if reward not in REWARDS:
@@ -287,6 +297,12 @@ class DQJLParallelEnv(RoadRendering, ParallelEnv, EzPickle):
         if not self.agents:
             raise RuntimeError("step() called after the episode ended; call reset() first")
         K, slot = self.K, self._slot
+        if not isinstance(actions, dict):
+            if not isinstance(actions, Mapping):
+                raise TypeError(
+                    f"actions must be a dict {{agent name: 0 or 1}} (e.g. {{'vehicle_0': 1}}), "
+                    f"got {type(actions).__name__}; live agents: {self.agents}"
+                )
         yes = []
         for name, action in actions.items():
             i = slot.get(name)

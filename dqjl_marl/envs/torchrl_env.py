@@ -8,7 +8,9 @@ Description:
 Action Space:
     ``action``: ``Categorical(K + 1)`` index per row (TorchRL's ``QValueModule`` with
     ``action_space="categorical"`` writes it). ``a < K`` instructs slot ``a``; ``a = K`` nobody.
-    A masked action (``action_mask`` False) is a no-op, as in the Gymnasium env. With
+    A masked action (``action_mask`` False) is a no-op, as in the Gymnasium env; an index out
+    of range or a float/bool action tensor (``3.7``) raises ``ValueError`` (a one-hot
+    ``(B, K + 1)`` tensor is also accepted). With
     ``rho < 1`` the mask excludes unconnected vehicles (they yield by the siren rule).
 
 Observation Space:
@@ -129,6 +131,13 @@ class DQJLTorchEnv(EnvBase):
         a = tensordict.get("action")
         if a.shape[-1:] == (self.params.n_actions,) and a.ndim == 2:  # one-hot input
             a = a.argmax(-1)
+        elif a.dtype.is_floating_point or a.dtype.is_complex or a.dtype == torch.bool:
+            # as the Gymnasium env: 3.7 is not an action (a cast would truncate it to 3)
+            raise ValueError(
+                f"action must be an integer tensor (Categorical index 0..{self.params.K}) or a "
+                f"one-hot (B, {self.params.n_actions}) tensor, got dtype {a.dtype}: "
+                f"{a.reshape(-1)[:8].tolist()}"
+            )
         actions = a.reshape(-1).cpu().numpy().astype(np.int64)
         if actions.min() < 0 or actions.max() > self.params.K:
             raise ValueError(f"action {actions.tolist()} out of range; valid: 0..{self.params.K}")

@@ -474,7 +474,7 @@ class CentralDQNTrainer:
             "model": self.model.state_dict(),
             "updater": self.updater.state_dict(),
             "buffer": self.buffer.state_dict(),
-            "env_state": state_to_dict(self.state),
+            "env_state": ckpt.to_plain(state_to_dict(self.state)),  # tensors
             "rng": {
                 "reset": self.reset_rng.bit_generator.state,
                 "explore": self.explore_rng.bit_generator.state,
@@ -529,7 +529,7 @@ class CentralDQNTrainer:
         self.model.load_state_dict(data["model"])
         self.updater.load_state_dict(data["updater"])
         self.buffer.load_state_dict(data["buffer"])
-        self.state = State(**data["env_state"])
+        self.state = State(**{k: ckpt.as_numpy(v) for k, v in data["env_state"].items()})
         self._obs = None
         self.reset_rng.bit_generator.state = data["rng"]["reset"]
         self.explore_rng.bit_generator.state = data["rng"]["explore"]

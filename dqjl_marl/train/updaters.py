@@ -36,6 +36,15 @@ def make_optimizer(params, lr: float) -> torch.optim.Optimizer:
         return torch.optim.Adam(params, lr=lr)
 
 
+_TINY = torch.tensor([1e-38])
+
+
+def flushes_denormals() -> bool:
+    """Whether this thread flushes subnormal floats to zero now (torch has a setter only:
+    ``1e-38 * 0.01`` is subnormal, and 0 when flushing)."""
+    return bool((_TINY * 0.01).item() == 0.0)
+
+
 _LOWEST = {torch.float32: torch.tensor(torch.finfo(torch.float32).min)}
 
 
@@ -181,6 +190,12 @@ class FastUpdater:
         a step, a tenth of the paper recipe's per-step budget).
         """
         group = self.optimizer.param_groups[0]
+        # torch's private kernel (Adam(fused=True)'s own) may be missing from a torch build:
+        # then the public step.
+        fused_adam = getattr(torch, "_fused_adam_", None)
+        if fused_adam is None:
+            self.optimizer.step()
+            return
         if self._adam is None or not group.get("fused"):
             self.optimizer.step()  # creates the state
             st = self.optimizer.state
@@ -198,7 +213,7 @@ class FastUpdater:
             return
         beta1, beta2 = group["betas"]
         self._steps.add_(1)
-        torch._fused_adam_(
+        fused_adam(
             *self._adam, amsgrad=False, lr=group["lr"], beta1=beta1, beta2=beta2,
             weight_decay=group["weight_decay"], eps=group["eps"], maximize=False,
         )
@@ -207,7 +222,9 @@ class FastUpdater:
         # Adam's moments of weights whose gradient is (nearly) always zero, such as those of
         # the empty vehicle slots, decay into subnormal floats, on which the CPU is ~20x
         # slower; flushing them to zero (this thread, during the update only, so the
-        # simulator's arithmetic is untouched) changes nothing measurable in training.
+        # simulator's arithmetic is untouched) changes nothing measurable in training. The
+        # caller's setting is restored afterwards (on if it was on).
+        was_flushing = flushes_denormals()
         torch.set_flush_denormal(True)
         try:
             with torch.no_grad():
@@ -221,7 +238,8 @@ class FastUpdater:
                 nn.utils.clip_grad_norm_(self.model.parameters(), self.grad_clip)
             self._adam_step()
         finally:
-            torch.set_flush_denormal(False)
+            if not was_flushing:
+                torch.set_flush_denormal(False)
         self.n_updates += 1
         if self.n_updates % self.target_update == 0:
             self.target.load_state_dict(self.model.state_dict())

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import functools
 import pickle
 import types
 import warnings
@@ -9,7 +10,6 @@ import warnings
 import numpy as np
 import pytest
 from _envs_util import SCENARIO, same
-from gymnasium import spaces
 from pettingzoo.test import (
     api_test,
     max_cycles_test,
@@ -30,55 +30,45 @@ def random_actions(env, infos, rng, p_yield=0.05):
     return {a: int(infos[a]["action_mask"][1] and rng.random() < p_yield) for a in env.agents}
 
 
-class _ProbeTolerant(DQJLParallelEnv):
-    """``parallel_api_test`` probes ``reset(options={"options": 1})`` only to see that reset
-    takes options; the env rejects unknown option keys (tested below), so drop that probe."""
-
-    def reset(self, seed=None, options=None):
-        if options == {"options": 1}:
-            options = None
-        return super().reset(seed=seed, options=options)
+def _checker_warnings():
+    """Warnings as errors, except the expected ones: padding slots (n < K) are possible agents
+    that never take part, and the checkers' ``reset(options={"options": 1})`` probe is ignored
+    with a warning (a misspelt real option is an error: tests/test_bad_inputs.py)."""
+    warnings.simplefilter("error")  # no "live agent was not given ..." complaints
+    warnings.filterwarnings("ignore", "No agents present but not all possible_agents")
+    warnings.filterwarnings("ignore", "ignoring unknown reset option")
+    warnings.filterwarnings("ignore", ".*observation space value is -?infinity")
 
 
 @pytest.mark.parametrize("observation", ["local", "global"])
 def test_parallel_api_test(observation):
+    # The stock env, no test subclass.
     with warnings.catch_warnings():
-        warnings.simplefilter("error")  # no "live agent was not given ..." complaints
-        # Padding slots (n < K) are possible agents that never take part: expected.
-        warnings.filterwarnings("ignore", "No agents present but not all possible_agents")
-        parallel_api_test(_ProbeTolerant(observation=observation), num_cycles=1000)
+        _checker_warnings()
+        parallel_api_test(dqjl_v0.parallel_env(observation=observation), num_cycles=1000)
 
 
 def test_api_test_on_aec():
     with warnings.catch_warnings():
-        warnings.simplefilter("error")
-        warnings.filterwarnings("ignore", "No agents present but not all possible_agents")
-        warnings.filterwarnings("ignore", ".*observation space value is -?infinity")
-        api_test(wrappers.OrderEnforcingWrapper(parallel_to_aec(_ProbeTolerant())), 400)
-        api_test(parallel_to_aec(_ProbeTolerant(reward="individual", observation="global")), 400)
-    assert isinstance(dqjl_v0.raw_env(), type(parallel_to_aec(_ProbeTolerant())))
+        _checker_warnings()
+        api_test(dqjl_v0.env(), 400)
+        api_test(dqjl_v0.raw_env(reward="individual", observation="global"), 400)
+    assert isinstance(dqjl_v0.raw_env(), type(parallel_to_aec(DQJLParallelEnv())))
     assert isinstance(dqjl_v0.env(), wrappers.OrderEnforcingWrapper)
 
 
-class _NoYield(DQJLParallelEnv):
-    """PettingZoo's ``max_cycles_test`` samples random actions from unseeded spaces; random
-    yields can collide and end the episode before ``max_cycles`` (geometric reaction delays can be
-    one step), which made the check flaky. Offering only "no instruction" keeps it exact."""
-
-    def action_space(self, agent):
-        super().action_space(agent)  # same name check as the real env
-        return spaces.Discrete(1)
-
-
 def test_max_cycles_test():
-    # Full, slow traffic: every slot is an agent and nobody departs within the few test cycles,
-    # as PettingZoo's check (median agent count over all possible agents) assumes.
-    fixed = dict(n_min=20, n_max=20, speed_min=2.0, speed_max=2.0)
+    # The stock constructors on a documented setting: full, slow traffic (every slot is an
+    # agent and nobody departs within the few test cycles, as PettingZoo's check, the median
+    # agent count over all possible agents, assumes) and collisions that do not end the episode
+    # (the check samples random yields from unseeded spaces).
+    fixed = dict(n_min=20, n_max=20, speed_min=2.0, speed_max=2.0, terminate_on_collision=False)
     mod = types.SimpleNamespace(
-        env=lambda **kw: wrappers.OrderEnforcingWrapper(parallel_to_aec(_NoYield(**fixed, **kw))),
-        parallel_env=lambda **kw: _NoYield(**fixed, **kw),
+        env=functools.partial(dqjl_v0.env, **fixed),
+        parallel_env=functools.partial(dqjl_v0.parallel_env, **fixed),
     )
-    max_cycles_test(mod)
+    for _ in range(5):
+        max_cycles_test(mod)
 
 
 def test_max_cycles_truncates():
@@ -275,8 +265,10 @@ def test_bad_construction_and_options():
     with pytest.raises(ValueError, match="wheels"):
         DQJLParallelEnv(wheels=4)
     env = DQJLParallelEnv()
-    with pytest.raises(ValueError, match="unknown reset option"):
+    with pytest.warns(UserWarning, match="ignoring unknown reset option"):
         env.reset(options={"density": 3})
+    with pytest.raises(ValueError, match="did you mean 'spacing'"):
+        env.reset(options={"spaceing": 3})
     with pytest.raises(ValueError, match="NaN"):
         env.reset(options={"scenario": {**SCENARIO, "length": [4.0, np.nan, 4.0, 4.0, 4.0]}})
     with pytest.raises(ValueError, match="infeasible"):
@@ -364,9 +356,9 @@ def test_reset_dict_copies_and_pickles():
 @pytest.mark.parametrize("observation", ["local", "global"])
 def test_parallel_api_test_partial_connectivity(observation):
     with warnings.catch_warnings():
-        warnings.simplefilter("error")
-        warnings.filterwarnings("ignore", "No agents present but not all possible_agents")
-        parallel_api_test(_ProbeTolerant(observation=observation, rho=0.5), num_cycles=1000)
+        _checker_warnings()
+        parallel_api_test(dqjl_v0.parallel_env(observation=observation, rho=0.5),
+                          num_cycles=1000)
 
 
 def test_only_connected_vehicles_are_agents_and_unconnected_follow_the_siren():
