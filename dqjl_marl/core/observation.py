@@ -81,6 +81,8 @@ def local(state: State, params: Params) -> np.ndarray:
     first active vehicle at or ahead of ``x`` in that lane (the own lane excludes the vehicle
     itself), the follower the last one behind.
     """
+    if state.x.shape[0] > 1:
+        return _local_many(state, params)
     x, ln, v, z, length = state.x, state.lane, state.v, state.z, state.length
     B, K = x.shape
     L = params.road_length
@@ -126,6 +128,89 @@ def local(state: State, params: Params) -> np.ndarray:
         nb[..., which, 0] = np.where(found, gap, L).transpose(1, 2, 0)
         nb[..., which, 1] = np.where(found, vs[p] - v, 0.0).transpose(1, 2, 0)
         nb[..., which, 2] = (found & zs[p]).transpose(1, 2, 0)
+    col = CENTRAL_DIM + 12
+    out[..., col] = x - length - state.emv_x[:, None]
+    out[..., col + 1] = state.emv_v[:, None]
+    out *= state.real[..., None]
+    return out
+
+
+def _local_many(state: State, params: Params) -> np.ndarray:
+    """:func:`local` for ``B > 1``: the same numbers with one ``searchsorted`` instead of four.
+
+    The own-lane search of an on-segment vehicle queries its own key, which is in the sorted
+    key array: its ``left`` / ``right`` positions are the first / one past the last position of
+    the run of keys equal to it (ties only after a collision), found by two accumulations.
+    Only departed vehicles (whose key is not in the array) search their own lane; every
+    vehicle searches the other lane (``left`` only). Neighbour attributes are gathered from
+    1-d arrays with ``take``. ``tests/core/test_fast_paths.py`` checks this path against
+    the single-env one (:func:`local` at ``B = 1``), row by row and bit for bit.
+    """
+    x, ln, v, z, length = state.x, state.lane, state.v, state.z, state.length
+    B, K = x.shape
+    N = B * K
+    L = params.road_length
+    span = lane_span(L)
+    sorted_at = (state.order + (np.arange(B) * K)[:, None]).ravel()
+    act = state.real & ~state.departed
+    act_f = act.ravel().take(sorted_at)
+    lane_f = ln.ravel().take(sorted_at)
+    xs = x.ravel().take(sorted_at)
+    offset = (np.arange(B) * (4.0 * span))[:, None]
+    flat = np.where(act_f, lane_f * span + xs, 2.0 * span)
+    flat += offset.repeat(K, axis=1).ravel()
+    # lane code (lane if on the segment, else -1), rear, v and z of the sorted slots
+    code_f = np.where(act_f, lane_f, np.int8(-1))
+    rear_f = xs - length.ravel().take(sorted_at)
+    vs, zs = v.ravel().take(sorted_at), z.ravel().take(sorted_at)
+
+    # own lane: runs of equal keys (searchsorted left = run start, right = run end + 1)
+    idx = np.arange(N)
+    new_run = np.empty(N, dtype=bool)
+    new_run[0] = True
+    np.not_equal(flat[1:], flat[:-1], out=new_run[1:])
+    run_start = np.maximum.accumulate(np.where(new_run, idx, 0))
+    run_last = np.empty(N, dtype=bool)
+    run_last[-1] = True
+    run_last[:-1] = new_run[1:]
+    run_end = np.minimum.accumulate(np.where(run_last, idx, N)[::-1])[::-1]
+    pos = np.empty(N, dtype=np.int64)
+    pos[sorted_at] = idx  # slot -> sorted position
+    lo = (np.arange(B) * K)[:, None]
+    # a padding slot (x = 0, lane 0) would find the row's first position on both sides
+    own_left = np.where(state.real, run_start[pos].reshape(B, K), lo)
+    own_right = np.where(state.real, (run_end[pos] + 1).reshape(B, K), lo)
+    gone = state.real & state.departed  # their own key is not in the array: search
+    if gone.any():
+        g = np.flatnonzero(gone)
+        q = (ln * span + x + offset).ravel()[g]
+        own_left.ravel()[g] = np.searchsorted(flat, q, side="left")
+        own_right.ravel()[g] = np.searchsorted(flat, q, side="right")
+    # the other lane: first key >= q
+    other = (1 - ln).astype(np.float64)
+    other_left = np.searchsorted(flat, ((other * span + x) + offset).ravel()).reshape(B, K)
+    own0 = ln == 0
+    # (lane, B, K): leaders and followers in lane 0 and lane 1
+    leads = np.stack((np.where(own0, own_right, other_left), np.where(own0, other_left, own_right)))
+    follows = np.stack((np.where(own0, own_left, other_left), np.where(own0, other_left, own_left)))
+    follows -= 1
+
+    out = np.zeros((B, K, LOCAL_DIM), dtype=np.float32)
+    for j, c in enumerate((x, ln, v, z, state.b_star, length)):
+        out[..., j] = c
+    for which, p in enumerate((leads, follows)):
+        inside = (p >= lo) & (p < lo + K)
+        np.minimum(np.maximum(p, 0), N - 1, out=p)
+        found = inside & (code_f.take(p) == _LANES)
+        gap = (rear_f.take(p) - x) if which == 0 else ((x - length) - xs.take(p))
+        gap = np.where(found, gap, L)
+        dv = np.where(found, vs.take(p) - v, 0.0)
+        zz = found & zs.take(p)
+        for lane in (0, 1):
+            col = CENTRAL_DIM + 6 * lane + 3 * which
+            out[..., col] = gap[lane]
+            out[..., col + 1] = dv[lane]
+            out[..., col + 2] = zz[lane]
     col = CENTRAL_DIM + 12
     out[..., col] = x - length - state.emv_x[:, None]
     out[..., col + 1] = state.emv_v[:, None]
