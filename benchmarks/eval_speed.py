@@ -18,8 +18,8 @@ import time
 import numpy as np
 
 from dqjl_marl.experiments.evaluate import build_policy
-from dqjl_marl.experiments.suites import load_suite
 from dqjl_marl.policies import rollout
+from dqjl_marl.suites import load_suite
 
 
 def main() -> None:

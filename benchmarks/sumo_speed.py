@@ -23,7 +23,7 @@ import time
 
 
 def per_episode(backend: str, systems: list[str], episodes: int, policy: str) -> dict:
-    from dqjl_marl.experiments.suites import load_suite
+    from dqjl_marl.suites import load_suite
     from dqjl_marl.sumo import harness
     from dqjl_marl.sumo.systems import make_system
 

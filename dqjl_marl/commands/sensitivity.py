@@ -56,7 +56,7 @@ def sensitivity(
 ) -> None:
     """Run the SUMO sensitivity study of a suite; resumable, fault tolerant."""
     from dqjl_marl.experiments.sensitivity import StudySpec, run_study, summarize
-    from dqjl_marl.experiments.suites import load_suite
+    from dqjl_marl.suites import load_suite
 
     with user_errors():
         if summary_only:

@@ -87,24 +87,10 @@ def simulate(
 
 
 def _load_policy(name: str) -> tuple[Any, str]:
-    """A policy object and its label: a registry name, or a trained run folder."""
-    from dqjl_marl.policies import REGISTRY, make_policy
+    """A policy object and its label (:func:`dqjl_marl.train.resolve.resolve_policy`)."""
+    from dqjl_marl.train.resolve import resolve_policy
 
-    path = Path(name)
-    if name not in REGISTRY and path.is_dir():
-        try:
-            from dqjl_marl.train.policy import load_policy
-        except ImportError as exc:
-            raise ValueError(
-                f"--policy {name!r} is a folder, but loading trained-run policies needs the "
-                f"training module dqjl_marl.train.policy, which cannot be imported ({exc})"
-            ) from None
-        return load_policy(path), str(path)
-    if name not in REGISTRY:
-        raise ValueError(
-            f"unknown policy {name!r}; valid: {', '.join(sorted(REGISTRY))} or a trained run folder"
-        )
-    return make_policy(name), name
+    return resolve_policy(name), name
 
 
 def run_simulation(

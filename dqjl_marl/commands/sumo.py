@@ -37,12 +37,14 @@ def sumo(
     from dqjl_marl import core
     from dqjl_marl.policies import make_policy, rollout
     from dqjl_marl.sumo.harness import SumoConfig, run_episode
-    from dqjl_marl.sumo.systems import make_system, resolve_policy
+    from dqjl_marl.sumo.systems import make_system
+    from dqjl_marl.train.resolve import resolve_policy
 
     with user_errors():
         params = core.make_params(preset)
         state = core.sample(params, core.keys_from_seeds([seed]), n=n, v_b=v_b)
-        ctrl = make_system(system, policy)
+        rl = resolve_policy(policy) if system.startswith("rl_") else None
+        ctrl = make_system(system, rl)
         res = run_episode(state, params, ctrl, SumoConfig(backend="traci" if traci else "libsumo",
                                                         pullover=pullover))
         mdp_policy = {"none": "none", "siren": "siren", "bluelight": "siren"}.get(system)

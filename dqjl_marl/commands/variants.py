@@ -33,7 +33,7 @@ def variants_command(
     """Train dqn, ddqn, dueling and d3qn with several seeds; figure + table of final scores."""
     with user_errors():
         from dqjl_marl.config import parse_overrides
-        from dqjl_marl.train.compare import run_comparison, summarize_comparison
+        from dqjl_marl.experiments.variants import run_comparison, summarize_comparison
         from dqjl_marl.train.variants import VARIANTS
 
         try:

@@ -23,7 +23,7 @@ from dqjl_marl.experiments.evaluate import (
     read_episodes,
     table_row,
 )
-from dqjl_marl.experiments.suites import load_suite
+from dqjl_marl.suites import load_suite
 
 
 def load_run(path: str | Path) -> dict[str, Any]:

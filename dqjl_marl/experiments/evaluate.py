@@ -2,7 +2,9 @@
 
 Layout of an evaluation folder ``OUT``::
 
-    meta.json        policy spec, suite, preset, overrides, shield, shard size (a rerun must match)
+    meta.json        policy spec, suite, preset, overrides, shield, shard size and, for a
+                     trained run, the sha256 of its checkpoint (a rerun must match)
+    .lock            held while a process writes here: a second one stops with an error
     episodes.csv     one row per finished scenario, appended shard by shard (whole rows)
     summary.json     per cell and overall: mean, 95% CI half-width, n of every metric,
                      and the paired EMV passing time reduction against ``siren``
@@ -21,6 +23,7 @@ do not depend on the number of workers or on resuming.
 from __future__ import annotations
 
 import csv
+import hashlib
 import io
 import json
 import math
@@ -32,10 +35,11 @@ from typing import Any
 
 import numpy as np
 
-from dqjl_marl.config import ConfigError, parse_value
+from dqjl_marl.config import ConfigError
 from dqjl_marl.core import METRICS, make_params, mean_ci, paired_reduction
 from dqjl_marl.experiments.executor import Executor, ProcessExecutor, make_executor
-from dqjl_marl.experiments.suites import Suite, load_suite
+from dqjl_marl.folder_lock import lock_folder
+from dqjl_marl.suites import Suite, load_suite
 
 ID_COLUMNS = ("index", "cell", "seed", "cell_n", "cell_spacing", "cell_v_b", "policy")
 COLUMNS = (*ID_COLUMNS, *METRICS)
@@ -52,49 +56,44 @@ BOOL_METRICS = ("collided", "terminated", "truncated")
 
 # Policies from specs ------------------------------------------------------------------------
 def parse_policy_spec(spec: str) -> tuple[str, dict[str, Any]]:
-    """``"planner:n_samples=4,horizon=20"`` -> ``("planner", {"n_samples": 4, "horizon": 20})``.
+    """``"planner:n_samples=4"`` -> ``("planner", {"n_samples": 4})``; see
+    :func:`dqjl_marl.train.resolve.parse_policy_spec`."""
+    from dqjl_marl.train.resolve import parse_policy_spec as parse
 
-    A run directory (an existing folder) is returned as ``(path, {})``.
-    """
-    if Path(spec).is_dir():
-        return spec, {}
-    name, _, rest = spec.partition(":")
-    kwargs: dict[str, Any] = {}
-    for item in filter(None, rest.split(",")):
-        key, sep, val = item.partition("=")
-        if not sep or not key:
-            raise ConfigError(
-                f"policy option {item!r} in {spec!r} must look like key=value"
-                " (e.g. planner:n_samples=8,horizon=40)"
-            )
-        kwargs[key.strip()] = parse_value(val)
-    return name, kwargs
+    return parse(spec)
 
 
 def build_policy(spec: str, shield: str | None = None):
-    """The :class:`~dqjl_marl.policies.Policy` of ``spec``: a registry name with optional
-    ``:key=value,...`` options, or a trained run directory (``dqjl_marl.train.policy``);
-    wrapped in a shield (``rule``, ``rollout:0.05``) when given."""
-    from dqjl_marl.policies import REGISTRY, make_policy, make_shield
+    """The :class:`~dqjl_marl.policies.Policy` of ``spec`` (a registry name with options, or a
+    trained run directory), shielded when ``shield`` is given: the package's one resolver,
+    :func:`dqjl_marl.train.resolve.resolve_policy`."""
+    from dqjl_marl.train.resolve import resolve_policy
 
-    name, kwargs = parse_policy_spec(spec)
-    if Path(name).is_dir():
-        from dqjl_marl.train.policy import load_policy
+    return resolve_policy(spec, shield)
 
-        policy = load_policy(name)
-    else:
-        if name not in REGISTRY:
-            raise ConfigError(
-                f"unknown policy {name!r}; available: {', '.join(sorted(REGISTRY))}, or a"
-                " trained run directory"
-            )
-        try:
-            policy = make_policy(name, **kwargs)
-        except TypeError as exc:
-            raise ConfigError(f"bad options for policy {name!r} in {spec!r}: {exc}") from None
-    if shield:
-        policy = make_shield(policy, shield)
-    return policy
+
+def checkpoint_path(spec: str) -> Path | None:
+    """The checkpoint file a trained-run policy spec loads (``<run>/checkpoints/best.pt``), or
+    ``None`` for a registry policy."""
+    from dqjl_marl.policies import REGISTRY
+
+    name, _ = parse_policy_spec(spec)
+    if spec in REGISTRY or not Path(name).is_dir():
+        return None
+    return Path(name) / "checkpoints" / "best.pt"
+
+
+def checkpoint_fingerprint(spec: str) -> str | None:
+    """sha256 of the checkpoint a trained-run policy spec loads (``None`` for a registry
+    policy): recorded in ``meta.json``, so a resumed evaluation refuses a changed model."""
+    path = checkpoint_path(spec)
+    if path is None or not path.is_file():
+        return None
+    h = hashlib.sha256()
+    with open(path, "rb") as fh:
+        for block in iter(lambda: fh.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()
 
 
 def policy_label(spec: str, shield: str | None = None) -> str:
@@ -301,11 +300,27 @@ def evaluate(
         tag = ",".join(f"{k}={v}" for k, v in overrides.items())
         safe_label += "__" + "".join(ch if ch.isalnum() or ch in "-_.+=" else "_" for ch in tag)
     out = Path(out) if out else Path("runs") / "eval" / suite.name / safe_label
-    out.mkdir(parents=True, exist_ok=True)
+    # One writer per folder (a second `dqjl evaluate --out` on it stops here); held until
+    # this function returns.
+    lock = lock_folder(out, "evaluation folder")
     meta = _meta(suite, str(suite_ref), spec, shield, preset, shard_size, seed, overrides)
+    fingerprint = checkpoint_fingerprint(spec)
+    if fingerprint is not None:
+        meta["policy_checkpoint_sha256"] = fingerprint
     meta_path = out / "meta.json"
     if meta_path.is_file():
         old = json.loads(meta_path.read_text())
+        if fingerprint is not None and old.get("policy_checkpoint_sha256") not in (
+            None, fingerprint
+        ):
+            raise ConfigError(
+                f"the policy's checkpoint {checkpoint_path(spec)} changed since the evaluation in"
+                f" {out} started (sha256 {old['policy_checkpoint_sha256'][:12]}... then,"
+                f" {fingerprint[:12]}... now); resuming would mix two models in one table: use"
+                " another --out or delete it"
+            )
+        # (an evaluation written before fingerprints has none: not compared)
+        old.setdefault("policy_checkpoint_sha256", meta.get("policy_checkpoint_sha256"))
         diff = {k: (old.get(k), v) for k, v in meta.items() if old.get(k) != v and k != "suite_ref"}
         if diff:
             raise ConfigError(
@@ -370,6 +385,7 @@ def evaluate(
     base = _baseline(suite, suite_ref, preset, rows, baseline, label, overrides)
     summary = summarize(rows, suite, base, meta)
     write_summary(out, summary)
+    lock.release()
     return EvalResult(out, rows, summary, len(shards))
 
 

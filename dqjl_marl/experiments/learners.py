@@ -356,7 +356,7 @@ def evaluate_all(
     (resumable: ``evaluate`` skips finished shards). ``evaluate_fn`` replaces
     :func:`dqjl_marl.experiments.evaluate.evaluate` (tests)."""
     from dqjl_marl.experiments.evaluate import evaluate
-    from dqjl_marl.experiments.suites import load_suite
+    from dqjl_marl.suites import load_suite
 
     fn = evaluate_fn or evaluate
     can_override = supports_overrides(fn)

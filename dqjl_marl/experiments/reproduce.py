@@ -187,7 +187,7 @@ def profile_path(name_or_path: str | Path) -> Path:
 
 def load_profile(name_or_path: str | Path) -> Profile:
     """Load a profile strictly and check that its recipes and suites exist."""
-    from dqjl_marl.experiments.suites import load_suite
+    from dqjl_marl.suites import load_suite
     from dqjl_marl.train.config import recipe_path
 
     path = profile_path(name_or_path)
@@ -232,7 +232,7 @@ def _subset(suite_ref: str, per_cell: int | None) -> list[int] | None:
     """Suite indices of the first ``per_cell`` scenarios of every cell (None: all)."""
     if per_cell is None:
         return None
-    from dqjl_marl.experiments.suites import load_suite
+    from dqjl_marl.suites import load_suite
 
     suite = load_suite(suite_ref)
     return [it["index"] for it in suite.items() if it["index"] % suite.scenarios_per_cell
@@ -278,7 +278,7 @@ def learner_job(recipe: str, seed: int, overrides: dict[str, Any], run_dir: str)
 
 
 def stage_train(ctx: Context) -> dict[str, Any]:
-    from dqjl_marl.train.compare import run_comparison
+    from dqjl_marl.experiments.variants import run_comparison
 
     prof = ctx.profile
     c = prof.centralized
@@ -397,7 +397,7 @@ def _mean_return(folder: str | Path) -> float:
 def _reference_index(suite_ref: str, indices: list[int] | None) -> int | None:
     """First evaluated scenario of the paper's reference cell (12.5 m/veh, 5 m/s)."""
     from dqjl_marl.experiments.sensitivity import REFERENCE
-    from dqjl_marl.experiments.suites import load_suite
+    from dqjl_marl.suites import load_suite
 
     wanted = None if indices is None else set(indices)
     for it in load_suite(suite_ref).items():

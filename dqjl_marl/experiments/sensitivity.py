@@ -102,9 +102,9 @@ class _EpisodeRunner:
             import torch
 
             torch.set_num_threads(1)
-        from dqjl_marl.experiments.suites import load_suite
+        from dqjl_marl.suites import load_suite
         from dqjl_marl.sumo import harness
-        from dqjl_marl.sumo.systems import resolve_policy
+        from dqjl_marl.train.resolve import resolve_policy
 
         self.suite = load_suite(spec["suite"])
         self.params = self.suite.params()
@@ -319,7 +319,7 @@ def run_study(
             (a task past ``timeout_s`` is cancelled). Same rows either way (SUMO is seeded per
             episode); the ``faults`` hook applies to the process pool only.
     """
-    from dqjl_marl.experiments.suites import load_suite
+    from dqjl_marl.suites import load_suite
     from dqjl_marl.sumo.network import NetSpec, build_network
     from dqjl_marl.sumo.systems import RL_SYSTEMS, SYSTEMS
 
@@ -498,9 +498,9 @@ def _check_startup(w: _Worker, deaths: int, limit: int = 3) -> int:
 def replay_indicators(suite_name: str, policy: str | None, indices: list[int]) -> dict[int, dict]:
     """``T*`` (the slots' instruction steps, real slots only) and the MDP metrics of ``policy``
     on the suite's scenarios ``indices``, from one batched core rollout."""
-    from dqjl_marl.experiments.suites import load_suite
     from dqjl_marl.policies import rollout
-    from dqjl_marl.sumo.systems import resolve_policy
+    from dqjl_marl.suites import load_suite
+    from dqjl_marl.train.resolve import resolve_policy
 
     suite = load_suite(suite_name)
     params = suite.params()
@@ -574,9 +574,9 @@ def _table(rows: list[dict[str, str]]) -> dict[str, Any]:
 
 def mdp_metrics(suite_name: str, policy: str | None, indices: list[int]) -> dict[str, dict]:
     """Core (MDP) metrics of ``none``, ``siren`` and the policy on the suite's scenarios."""
-    from dqjl_marl.experiments.suites import load_suite
     from dqjl_marl.policies import make_policy, rollout
-    from dqjl_marl.sumo.systems import resolve_policy
+    from dqjl_marl.suites import load_suite
+    from dqjl_marl.train.resolve import resolve_policy
 
     suite = load_suite(suite_name)
     params = suite.params()

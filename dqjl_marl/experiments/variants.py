@@ -9,7 +9,6 @@ ones resumed, so re-running the command finishes the job.
 
 from __future__ import annotations
 
-import datetime as _dt
 import json
 import math
 from pathlib import Path
@@ -17,7 +16,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from dqjl_marl import core
+from dqjl_marl import core, runs
 from dqjl_marl.train.variants import VARIANTS
 
 if TYPE_CHECKING:
@@ -37,26 +36,20 @@ def job_config(recipe: str, variant: str, seed: int, episodes: int | None,
 def run_job(recipe: str, variant: str, seed: int, episodes: int | None, out: str,
             extra: dict[str, Any]) -> dict[str, Any]:
     """Train (or resume, or skip) one run; returns its summary. Runs in a worker process."""
-    from dqjl_marl.train.central_dqn import (
-        CentralDQNTrainer,
-        is_complete,
-        resume,
-        scenario_params,
-    )
+    from dqjl_marl.train.central_dqn import CentralDQNTrainer, resume
 
     cfg = job_config(recipe, variant, seed, episodes, extra)
-    params = scenario_params(cfg.scenario, cfg.env_overrides)
+    params = runs.scenario_params(cfg.scenario, cfg.env_overrides)
     run_dir = Path(out) / f"{params.name}__{variant}__s{seed}"
-    if is_complete(run_dir):
-        summary = json.loads((run_dir / "summary.json").read_text())
+    if runs.is_complete(run_dir):
+        summary = runs.read_summary(run_dir)
         if summary.get("episodes", 0) >= cfg.episodes:
             return {**summary, "skipped": True}
-    if (run_dir / "checkpoints" / "last.pt").is_file():
+    if runs.is_resumable(run_dir):
         out_ = resume(run_dir, {"episodes": cfg.episodes, "progress": False})
         return out_["summary"]
     if run_dir.exists():  # started but never checkpointed: keep it aside, start afresh
-        stamp = _dt.datetime.now(_dt.UTC).strftime("%Y%m%dT%H%M%SZ")
-        run_dir.rename(run_dir.with_name(f"{run_dir.name}.partial-{stamp}"))
+        runs.set_aside(run_dir)
     return CentralDQNTrainer(cfg, run_dir).run()["summary"]
 
 
@@ -116,27 +109,26 @@ def summarize_comparison(out: Path, recipe: str, variants: list[str], seeds: lis
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from dqjl_marl.train.plots import read_episodes, running_mean
+    from dqjl_marl.train.plots import running_mean
 
     variants = [v for v in VARIANTS if v in variants]  # figure/table order
     rows: list[dict[str, Any]] = []
     baselines: dict[str, dict[str, Any]] = {}
     fig, ax = plt.subplots(figsize=(7, 4), dpi=100)
     for k, v in enumerate(variants):
-        runs = sorted(out.glob(f"*__{v}__s*"))
-        runs = [r for r in runs if r.is_dir() and ".partial-" not in r.name
-                and int(r.name.rsplit("__s", 1)[1]) in seeds and (r / "summary.json").is_file()]
-        if not runs:
+        found = [r for r in runs.find_runs(out) if r.parent == out
+                 and (ident := runs.run_identity(r))["algorithm"] == v and ident["seed"] in seeds]
+        if not found:
             continue
         curves, evals, train_scores, walls = [], [], [], []
-        for r in runs:
-            ep = read_episodes(r / "metrics.csv")
+        for r in found:
+            ep = runs.read_episodes(r / "metrics.csv")
             curves.append(running_mean(ep["return"], window))
             train_scores.append(float(np.mean(ep["return"][-100:])))
-            s = json.loads((r / "summary.json").read_text())
+            s = runs.read_summary(r)
             walls.append(s["wall_s"])
-            if (r / "eval.json").is_file():
-                e = json.loads((r / "eval.json").read_text())
+            e = runs.read_eval(r)
+            if e is not None:
                 evals.append(e["policies"][e["model"]])
                 for name, stats in e["policies"].items():
                     if name != e["model"]:
@@ -144,10 +136,10 @@ def summarize_comparison(out: Path, recipe: str, variants: list[str], seeds: lis
         n = min(len(c) for c in curves)
         c = np.stack([c[:n] for c in curves])
         x = np.arange(1, n + 1)
-        seeds_txt = f"{len(runs)} seed" + ("s" if len(runs) > 1 else "")
+        seeds_txt = f"{len(found)} seed" + ("s" if len(found) > 1 else "")
         ax.plot(x, c.mean(0), color=f"C{k}", label=f"{VARIANTS[v].label} ({seeds_txt})")
         ax.fill_between(x, c.min(0), c.max(0), color=f"C{k}", alpha=0.2, lw=0)
-        row: dict[str, Any] = {"variant": v, "label": VARIANTS[v].label, "seeds": len(runs),
+        row: dict[str, Any] = {"variant": v, "label": VARIANTS[v].label, "seeds": len(found),
                                "wall_s_mean": float(np.mean(walls))}
         row["train_last100"] = _ci(train_scores)
         for key in ("return", "clear_time", "emv_passing_time", "collided"):
@@ -167,7 +159,7 @@ def summarize_comparison(out: Path, recipe: str, variants: list[str], seeds: lis
     ax.legend(fontsize=8, loc="lower right")
     ax.grid(alpha=0.3)
     fig.tight_layout()
-    fig.savefig(out / "comparison.png")
+    runs.write_atomic(out / "comparison.png", fig.savefig)
     plt.close(fig)
 
     head = ("| variant | seeds | final eval return | clear time [s] | EMV passing time [s] | "
@@ -191,18 +183,15 @@ def summarize_comparison(out: Path, recipe: str, variants: list[str], seeds: lis
             "held-out suite (with one seed: ± 95% CI over the scenarios); rule rows: mean ± 95% "
             "CI over scenarios. Training score: mean return of the last 100 training episodes.")
     table = "\n".join([*lines, "", note])
-    (out / "table.md").write_text(table + "\n")
-    with (out / "table.csv").open("w") as f:
-        keys = ["variant", "seeds", "eval_return", "eval_clear_time", "eval_emv_passing_time",
-                "eval_collided", "train_last100", "wall_s_mean"]
-        f.write(",".join(keys) + "\n")
-        for r in rows:
-            vals = []
-            for k in keys:
-                val = r[k]
-                vals.append(f"{val[0]}" if isinstance(val, tuple) else str(val))
-            f.write(",".join(vals) + "\n")
+    runs.write_atomic(out / "table.md", table + "\n")
+    keys = ["variant", "seeds", "eval_return", "eval_clear_time", "eval_emv_passing_time",
+            "eval_collided", "train_last100", "wall_s_mean"]
+    csv_lines = [",".join(keys)]
+    for r in rows:
+        csv_lines.append(",".join(f"{r[k][0]}" if isinstance(r[k], tuple) else str(r[k])
+                                  for k in keys))
+    runs.write_atomic(out / "table.csv", "\n".join(csv_lines) + "\n")
     summary = {"recipe": recipe, "seeds": seeds, "rows": rows, "baselines": baselines,
                "table": table}
-    (out / "summary.json").write_text(json.dumps(summary, indent=2, default=float))
+    runs.write_atomic(out / "summary.json", json.dumps(summary, indent=2, default=float))
     return summary

@@ -1,10 +1,9 @@
 """The systems compared in SUMO (docs/model.md §11), as controllers of :func:`harness.run_episode`.
 
 - ``none``: nobody is instructed (the EMV follows the traffic).
-- ``siren``: the paper's benchmark (docs/model.md §8) on the live SUMO state: a vehicle ahead of
-the EMV,
-  in either lane, with its rear within ``R_s`` of the EMV's front is instructed (it is the core's
-  :class:`~dqjl_marl.policies.Siren` rule applied to the SUMO state).
+- ``siren``: the paper's benchmark (docs/model.md §8) on the live SUMO state: a vehicle ahead
+  of the EMV, in either lane, with its rear within ``R_s`` of the EMV's front is instructed (it
+  is the core's :class:`~dqjl_marl.policies.Siren` rule applied to the SUMO state).
 - ``rl_replay``: the paper's method. The policy is rolled out in the MDP on the same scenario
   (``policies.rollout``); the yield time indicator ``T* = final_state.instructed_at`` is replayed
   open loop in SUMO (vehicle ``k`` is instructed at step ``T*_k``).
@@ -15,13 +14,13 @@ the EMV,
   reaction distance ``R_s``, reaction probability ``1 / reaction_mean`` per second, i.e. a mean
   reaction time of 2.3 s as in the MDP); no instructions from outside.
 
-The RL systems take any :class:`~dqjl_marl.policies.Policy`: a registry name (``siren``,
-``all_now``, ...), a trained run folder (``dqjl_marl.train.policy.load_policy``) or an object.
+The RL systems are handed a :class:`~dqjl_marl.policies.Policy` (or a rule's registry name,
+``siren``, ``all_now``, ...). A trained run folder is resolved by the caller with
+:func:`dqjl_marl.train.resolve.resolve_policy`: this package sits below ``train`` and never
+imports it.
 """
 
 from __future__ import annotations
-
-from pathlib import Path
 
 import numpy as np
 
@@ -98,32 +97,29 @@ class Bluelight(Controller):
         return np.zeros(params.max_vehicles, dtype=bool)
 
 
-def resolve_policy(policy: str | Path | Policy | None) -> Policy:
-    """A policy object from a registry name, a trained run folder, or a policy object.
+def _as_policy(policy: str | Policy | None) -> Policy:
+    """``policy`` itself, or the rule of a registry name.
 
     Raises:
-        ValueError: an unknown name that is not a run folder either.
+        ValueError: no policy, or a name that is not registered (run folders are resolved by
+            the caller with :func:`dqjl_marl.train.resolve.resolve_policy`).
     """
     if isinstance(policy, Policy):
         return policy
     if policy is None:
-        raise ValueError("the RL systems need a policy: a registry name or a trained run folder")
+        raise ValueError("the RL systems need a policy: a registry name or a Policy object")
     text = str(policy)
     if text in REGISTRY:
         return make_policy(text)
-    path = Path(text)
-    if path.is_dir():
-        from dqjl_marl.train.policy import load_policy  # torch: imported only when needed
-
-        return load_policy(path)
     raise ValueError(
         f"policy {text!r} is neither a registered policy ({', '.join(sorted(REGISTRY))}) "
-        "nor a trained run folder"
+        "nor a Policy object; resolve a trained run folder with "
+        "dqjl_marl.train.resolve.resolve_policy"
     )
 
 
 def make_system(
-    name: str, policy: str | Path | Policy | None = None, t_star: np.ndarray | None = None
+    name: str, policy: str | Policy | None = None, t_star: np.ndarray | None = None
 ) -> Controller:
     """The controller of system ``name`` (see :data:`SYSTEMS`); RL systems need ``policy``.
 
@@ -137,9 +133,9 @@ def make_system(
     if name == "rl_replay":
         if t_star is not None:
             return Replay(None, t_star=t_star)
-        return Replay(resolve_policy(policy))
+        return Replay(_as_policy(policy))
     if name == "rl_closed_loop":
-        return ClosedLoop(resolve_policy(policy), name="rl_closed_loop")
+        return ClosedLoop(_as_policy(policy), name="rl_closed_loop")
     if name == "bluelight":
         return Bluelight()
     raise ValueError(f"unknown SUMO system {name!r}; valid: {', '.join(SYSTEMS)}")

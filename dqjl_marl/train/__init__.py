@@ -8,7 +8,7 @@
 - :mod:`~dqjl_marl.train.central_dqn`: the trainer (``dqjl train``).
 - :mod:`~dqjl_marl.train.checkpoint`: atomic checkpoints.
 - :mod:`~dqjl_marl.train.policy`: ``load_policy(run_dir)`` -> a core-state policy.
-- :mod:`~dqjl_marl.train.compare`: the variant comparison (``dqjl variants``).
+- the variant comparison (``dqjl variants``) is :mod:`dqjl_marl.experiments.variants`.
 
 Importing this package imports nothing heavy; the modules import torch.
 """

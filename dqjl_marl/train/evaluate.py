@@ -9,9 +9,9 @@ import numpy as np
 
 from dqjl_marl import core
 from dqjl_marl.core.params import Params
-from dqjl_marl.experiments.suites import load_suite
 from dqjl_marl.policies import make_policy, rollout
-from dqjl_marl.train.policy import QPolicy
+from dqjl_marl.suites import load_suite
+from dqjl_marl.train.qpolicy import QPolicy
 
 EVAL_METRICS = ("return", "clear_time", "emv_passing_time", "collided")
 """Reported per policy with mean, 95% CI half-width and count (``collided``: the collision rate;

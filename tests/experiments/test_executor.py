@@ -95,7 +95,7 @@ def test_ray_evaluation_equals_process_pool(tmp_path, ray_executor):
 def test_ray_small_study_equals_process_pool(tmp_path, ray_executor):
     """Training runs and SUMO episodes as Ray tasks give the process pool's results."""
     from dqjl_marl.experiments.sensitivity import StudySpec, read_rows, run_study
-    from dqjl_marl.train.compare import run_comparison
+    from dqjl_marl.experiments.variants import run_comparison
 
     extra = {"num_envs": 4, "learning_starts": 32, "batch_size": 16, "eval_episodes": 4,
              "checkpoint_every": 4, "best_window": 4}

@@ -78,7 +78,7 @@ def test_resume_after_kill_redoes_no_finished_stage(tiny_run: Path, monkeypatch,
     train_mtime = (out / "stages" / "train.json").stat().st_mtime_ns
 
     import dqjl_marl.experiments.evaluate as ev
-    import dqjl_marl.train.compare as tc
+    import dqjl_marl.experiments.variants as tc
 
     def no_training(*a, **k):
         raise AssertionError("the finished train stage was redone")

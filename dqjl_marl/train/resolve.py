@@ -1,0 +1,80 @@
+"""The one "registry name or run folder -> Policy" of the package.
+
+``dqjl simulate``, ``dqjl evaluate``, ``dqjl sumo`` and the SUMO study resolve their ``--policy``
+here; the SUMO systems (:mod:`dqjl_marl.sumo.systems`) are handed the resulting object. Trained
+runs are loaded by :func:`dqjl_marl.train.policy.load_policy`, imported only when a folder is
+given (it imports torch).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+from dqjl_marl.config import ConfigError, parse_value
+from dqjl_marl.policies.rules import Policy
+
+
+def parse_policy_spec(spec: str) -> tuple[str, dict[str, Any]]:
+    """``"planner:n_samples=4,horizon=20"`` -> ``("planner", {"n_samples": 4, "horizon": 20})``.
+
+    A run directory (an existing folder) is returned as ``(path, {})``.
+    """
+    if Path(spec).is_dir():
+        return spec, {}
+    name, _, rest = spec.partition(":")
+    kwargs: dict[str, Any] = {}
+    for item in filter(None, rest.split(",")):
+        key, sep, val = item.partition("=")
+        if not sep or not key:
+            raise ConfigError(
+                f"policy option {item!r} in {spec!r} must look like key=value"
+                " (e.g. planner:n_samples=8,horizon=40)"
+            )
+        kwargs[key.strip()] = parse_value(val)
+    return name, kwargs
+
+
+def resolve_policy(spec: str | Path | Policy, shield: str | None = None,
+                   checkpoint: str = "best") -> Policy:
+    """The one "registry name or run folder -> Policy" of the package.
+
+    ``spec``: a :class:`~dqjl_marl.policies.Policy` (returned as is), a registry name with
+    optional ``:key=value,...`` options (``planner:n_samples=8``), or a folder written by
+    ``dqjl train`` (:func:`load_policy`, checkpoint ``checkpoint``). Wrapped in a shield
+    (``rule``, ``rollout:0.05``) when ``shield`` is given. ``dqjl simulate``, ``dqjl evaluate``
+    and the SUMO study resolve their ``--policy`` here; the SUMO systems are handed the result.
+
+    Raises:
+        ConfigError: an unknown name that is not a run folder either, or bad options.
+    """
+    from dqjl_marl.policies import REGISTRY, make_policy, make_shield
+
+    if isinstance(spec, Policy):
+        policy = spec
+    elif str(spec) in REGISTRY:  # a registry name wins over a folder of the same name
+        policy = make_policy(str(spec))
+    else:
+        name, kwargs = parse_policy_spec(str(spec))
+        if Path(name).is_dir():
+            try:
+                from dqjl_marl.train.policy import load_policy  # torch, when a run is loaded
+            except ImportError as exc:
+                raise ConfigError(
+                    f"policy {name!r} is a folder, but loading trained-run policies needs the "
+                    f"training module dqjl_marl.train.policy, which cannot be imported ({exc})"
+                ) from None
+            policy = load_policy(name) if checkpoint == "best" else load_policy(name, checkpoint)
+        else:
+            if name not in REGISTRY:
+                raise ConfigError(
+                    f"unknown policy {name!r}; available: {', '.join(sorted(REGISTRY))}, or a"
+                    " trained run directory"
+                )
+            try:
+                policy = make_policy(name, **kwargs)
+            except TypeError as exc:
+                raise ConfigError(f"bad options for policy {name!r} in {spec!r}: {exc}") from None
+    if shield:
+        policy = make_shield(policy, shield)
+    return policy
