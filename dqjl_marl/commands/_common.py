@@ -11,10 +11,13 @@ from dqjl_marl.config import ConfigError
 
 
 @contextlib.contextmanager
-def user_errors() -> Iterator[None]:
-    """Turn input errors (bad config, scenario, value) into a one-line message and exit code 2."""
+def user_errors(*extra: type[BaseException]) -> Iterator[None]:
+    """Turn input errors (bad config, scenario, value, a path that is not what it should be,
+    and the ``extra`` kinds, e.g. a missing optional dependency) into a one-line message and
+    exit code 2."""
     try:
         yield
-    except (ConfigError, ValueError, FileNotFoundError) as exc:
+    except (ConfigError, ValueError, FileNotFoundError, NotADirectoryError, IsADirectoryError,
+            PermissionError, FileExistsError, *extra) as exc:
         typer.secho(f"error: {exc}", err=True, fg=typer.colors.RED)
         raise typer.Exit(code=2) from None

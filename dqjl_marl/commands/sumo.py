@@ -37,10 +37,13 @@ def sumo(
     from dqjl_marl import core
     from dqjl_marl.policies import make_policy, rollout
     from dqjl_marl.sumo.harness import SumoConfig, run_episode
+    from dqjl_marl.sumo.network import SumoNotAvailable
     from dqjl_marl.sumo.systems import make_system
     from dqjl_marl.train.resolve import resolve_policy
 
-    with user_errors():
+    # A scenario SUMO cannot insert is a ValueError (SumoInsertionError); a missing `sumo`
+    # extra a SumoNotAvailable naming it: both one line, exit code 2.
+    with user_errors(SumoNotAvailable):
         params = core.make_params(preset)
         state = core.sample(params, core.keys_from_seeds([seed]), n=n, v_b=v_b)
         rl = resolve_policy(policy) if system.startswith("rl_") else None

@@ -63,6 +63,7 @@ from dqjl_marl.sumo.network import (
     APPROACH,
     EXIT,
     STUDY,
+    SUMO_EXTRA,
     SUMO_LANE,
     NetSpec,
     SumoNotAvailable,
@@ -145,8 +146,8 @@ def _import_backend(backend: str) -> Any:
         return traci
     except ImportError as exc:
         raise SumoNotAvailable(
-            f"the SUMO backend {backend!r} is not installed: pip install {backend} "
-            "(pinned in constraints.txt)"
+            f"the SUMO backend {backend!r} is not installed; it is part of dqjl_marl's optional"
+            f" 'sumo' extra: {SUMO_EXTRA}"
         ) from exc
 
 
@@ -296,6 +297,23 @@ def _subscribe_vars():
     return (tc.VAR_ROAD_ID, tc.VAR_LANEPOSITION, tc.VAR_LANE_INDEX, tc.VAR_SPEED, tc.VAR_STOPSTATE)
 
 
+class SumoInsertionError(ValueError):
+    """SUMO cannot insert a scenario as given (a speed above the lane limit, a position SUMO
+    refuses): an input error of the scenario, not a crash."""
+
+
+def _add_vehicle(veh: Any, vid: str, route: str, **kw: str) -> None:
+    """``veh.add``; SUMO's refusal (a ``TraCIException``) becomes a :class:`SumoInsertionError`
+    naming the vehicle and SUMO's reason."""
+    try:
+        veh.add(vid, route, **kw)
+    except Exception as exc:
+        raise SumoInsertionError(
+            f"SUMO cannot insert vehicle {vid!r} (departPos {kw.get('departPos')} m, departSpeed"
+            f" {kw.get('departSpeed')} m/s): {exc}"
+        ) from None
+
+
 def run_episode(
     state: State,
     params: Params,
@@ -320,6 +338,11 @@ def run_episode(
 
     Returns:
         An :class:`EpisodeResult`.
+
+    Raises:
+        SumoInsertionError: SUMO cannot insert the scenario (``v_b`` above the network's lane
+            speed limit, a position it refuses); a ``ValueError``.
+        SumoNotAvailable: the ``sumo`` extra is not installed.
     """
     if state.batch_size != 1:
         raise ValueError(f"run_episode takes one scenario (batch of 1), got {state.batch_size}")
@@ -355,6 +378,12 @@ def run_episode(
             "--device.bluelight.explicit", EMV_ID,
             "--device.bluelight.reactiondist", f"{params.siren_range}",
         ]
+    if v_b > spec.speed_limit:
+        raise SumoInsertionError(
+            f"v_b = {v_b:g} m/s is above the SUMO network's lane speed limit of"
+            f" {spec.speed_limit:g} m/s, so SUMO cannot insert the vehicles at v_b; valid: v_b <="
+            f" {spec.speed_limit:g} m/s"
+        )
     sess.run(args)
     api = sess.api
     veh, vt = api.vehicle, api.vehicletype
@@ -382,19 +411,21 @@ def run_episode(
         vt.setImperfection(tid, cfg.sigma)
         vt.setSpeedFactor(tid, 1.0)
         vt.setSpeedDeviation(tid, 0.0)
-        veh.add(ids[k], _ROUTE_STUDY, typeID=tid, depart="0", departLane=str(SUMO_LANE[lane0[k]]),
-                departPos=f"{x0[k]:.6f}", departSpeed=f"{v_b:.6f}")
+        _add_vehicle(veh, ids[k], _ROUTE_STUDY, typeID=tid, depart="0",
+                     departLane=str(SUMO_LANE[lane0[k]]), departPos=f"{x0[k]:.6f}",
+                     departSpeed=f"{v_b:.6f}")
         if lc_mode != 1621:
             veh.setLaneChangeMode(ids[k], lc_mode)
-    veh.add(EMV_ID, _ROUTE, typeID="emv_type", depart="0", departLane=str(SUMO_LANE[0]),
-            departPos=f"{spec.approach_length:.6f}", departSpeed=f"{v_b:.6f}")
+    _add_vehicle(veh, EMV_ID, _ROUTE, typeID="emv_type", depart="0",
+                 departLane=str(SUMO_LANE[0]), departPos=f"{spec.approach_length:.6f}",
+                 departSpeed=f"{v_b:.6f}")
     if not controller.bluelight:
         veh.setLaneChangeMode(EMV_ID, 0)
     api.simulationStep()  # insertion happens at the end of SUMO's first step
     present = set(veh.getIDList())
     missing = [i for i in [*(ids[k] for k in slots), EMV_ID] if i not in present]
     if missing:
-        raise RuntimeError(f"SUMO did not insert {missing} (exact insertion failed)")
+        raise SumoInsertionError(f"SUMO did not insert {missing} (exact insertion failed)")
     svars = _subscribe_vars()
     for vid in [*(ids[k] for k in slots), EMV_ID]:
         veh.subscribe(vid, svars)

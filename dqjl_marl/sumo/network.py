@@ -32,8 +32,14 @@ APPROACH, STUDY, EXIT = "approach", "study", "exit"
 SUMO_LANE = (1, 0)
 
 
+SUMO_EXTRA = "pip install -c constraints.txt 'dqjl_marl[sumo]'"
+"""How to install SUMO for dqjl_marl: the ``sumo`` extra (eclipse-sumo, libsumo, traci,
+sumolib; about 300 MB of wheels), pinned in ``constraints.txt``."""
+
+
 class SumoNotAvailable(RuntimeError):
-    """SUMO (the ``eclipse-sumo`` / ``libsumo`` / ``traci`` pip packages) cannot be used."""
+    """SUMO (the ``eclipse-sumo`` / ``libsumo`` / ``traci`` pip packages of the ``sumo`` extra)
+    cannot be used."""
 
 
 @dataclass(frozen=True)
@@ -68,8 +74,7 @@ def sumo_home() -> Path:
         import sumo  # the eclipse-sumo package
     except ImportError as exc:  # pragma: no cover - depends on the install
         raise SumoNotAvailable(
-            "SUMO is not installed: `pip install eclipse-sumo libsumo traci sumolib` "
-            "(pinned in constraints.txt)"
+            f"SUMO is not installed; it is the optional extra 'sumo' of dqjl_marl: {SUMO_EXTRA}"
         ) from exc
     return Path(sumo.SUMO_HOME)
 
@@ -80,7 +85,7 @@ def sumo_binary(name: str = "sumo") -> Path:
     if not (path.is_file() and os.access(path, os.X_OK)):
         raise SumoNotAvailable(
             f"SUMO binary {name!r} not found or not executable at {path}; reinstall the "
-            "eclipse-sumo pip package (pip install --force-reinstall eclipse-sumo)"
+            f"'sumo' extra ({SUMO_EXTRA} --force-reinstall)"
         )
     return path
 
