@@ -29,7 +29,6 @@ import csv
 import datetime as _dt
 import json
 import math
-import os
 import signal
 import threading
 import time
@@ -41,10 +40,12 @@ import torch
 import yaml
 
 from dqjl_marl import core
-from dqjl_marl.config import ConfigError, from_mapping, override, read_yaml, to_dict
-from dqjl_marl.core.params import Params, load_preset, make_params
+from dqjl_marl.config import ConfigError, from_mapping, override, to_dict
+from dqjl_marl.core.params import Params
 from dqjl_marl.core.state import FIELDS, State
 from dqjl_marl.folder_lock import lock_folder
+from dqjl_marl.runs import is_complete, read_run_config, scenario_params  # noqa: F401 (re-exported)
+from dqjl_marl.runs import write_atomic as write_text_atomic
 from dqjl_marl.train import checkpoint as ckpt
 from dqjl_marl.train.buffer import ReplayBuffer
 from dqjl_marl.train.config import TrainConfig
@@ -77,12 +78,6 @@ class TrainingInterrupted(KeyboardInterrupt):
 
 
 # Factories ------------------------------------------------------------------------------------
-def scenario_params(scenario: str, overrides: dict[str, Any] | None = None) -> Params:
-    """A preset name or a scenario YAML path (plus a recipe's ``env_overrides``) -> Params."""
-    params = load_preset(scenario)
-    return make_params(params, **overrides) if overrides else params
-
-
 def epsilon_at(cfg: TrainConfig, env_steps: int) -> float:
     """Linear decay from eps_start to eps_end over eps_steps env transitions, then flat."""
     frac = min(1.0, env_steps / cfg.eps_steps)
@@ -138,12 +133,6 @@ def default_run_dir(cfg: TrainConfig, params: Params) -> Path:
     while path.exists():
         path, i = Path(f"{base}-{i}"), i + 1
     return path
-
-
-def write_text_atomic(path: Path, text: str) -> None:
-    tmp = path.with_name(f".{path.name}.tmp")
-    tmp.write_text(text)
-    os.replace(tmp, path)
 
 
 def _fmt(v: Any) -> str:
@@ -574,22 +563,11 @@ class CentralDQNTrainer:
 
 
 # Entry points ---------------------------------------------------------------------------------
-def read_run_config(run_dir: Path, schema: type):
-    """The resolved config of a run folder, strictly as ``schema`` (both trainers' runs)."""
-    path = Path(run_dir) / "config.yaml"
-    if not path.is_file():
-        raise ValueError(f"{run_dir} is not a training run folder (no config.yaml)")
-    data = read_yaml(path)
-    # Runs written before recipes had ``env_overrides`` trained on the plain preset.
-    data.setdefault("env_overrides", {})
-    return from_mapping(schema, data, source=str(path))
-
-
 def check_run_inputs(cfg: Any, run_dir: Path | None = None) -> None:
     """Every input the run will need, checked before its first step (a ConfigError naming the
     key): the scenario (already built by the trainer), the final evaluation's suite and size,
     and the output paths (``out_dir``, the run folder)."""
-    from dqjl_marl.experiments.suites import load_suite
+    from dqjl_marl.suites import load_suite
 
     if cfg.eval_episodes > 0:
         try:
@@ -693,16 +671,6 @@ def prepare_resume(run_dir: Path, schema: type, fmt: str,
         history.append({"episode": done, "changed": diff})
         write_text_atomic(log_path, json.dumps(history, indent=2))
     return cfg, True
-
-
-def is_complete(run_dir: Path) -> bool:
-    path = Path(run_dir) / "summary.json"
-    if not path.is_file():
-        return False
-    try:
-        return bool(json.loads(path.read_text()).get("complete"))
-    except json.JSONDecodeError:
-        return False
 
 
 def train(cfg: TrainConfig, run_dir: Path | None = None) -> dict[str, Any]:
