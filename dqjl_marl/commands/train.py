@@ -28,12 +28,10 @@ def train_command(
     """Train a DQN-family controller or a multi-agent learner (IQL, VDN, QMIX, MAPPO, IPPO);
     writes a run folder (config, metrics, checkpoints, eval)."""
     with user_errors():
-        from dqjl_marl.config import ConfigError, parse_overrides, read_yaml
-        from dqjl_marl.train import central_dqn, marl
+        from dqjl_marl.config import ConfigError, parse_overrides, read_yaml, to_dict
         from dqjl_marl.train.central_dqn import TrainingInterrupted
         from dqjl_marl.train.checkpoint import CheckpointError
-        from dqjl_marl.train.config import load_config
-        from dqjl_marl.train.marl_config import MarlConfig, is_marl_mapping
+        from dqjl_marl.train.config import load_config, trainer_module
 
         ov = parse_overrides(overrides or [])
         if (config is None) == (resume is None):
@@ -43,12 +41,10 @@ def train_command(
                 cfg_file = Path(resume) / "config.yaml"
                 if not cfg_file.is_file():
                     raise ValueError(f"{resume} is not a training run folder (no config.yaml)")
-                trainer = marl if is_marl_mapping(read_yaml(cfg_file)) else central_dqn
-                out = trainer.resume(resume, ov)
+                out = trainer_module(read_yaml(cfg_file)).resume(resume, ov)
             else:
                 cfg = load_config(config, ov)
-                trainer = marl if isinstance(cfg, MarlConfig) else central_dqn
-                out = trainer.train(cfg, run_dir)
+                out = trainer_module(to_dict(cfg)).train(cfg, run_dir)
         except TrainingInterrupted as exc:
             typer.secho(
                 f"interrupted: checkpoint saved; continue with `dqjl train --resume {exc.run_dir}`",

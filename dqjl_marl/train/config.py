@@ -144,7 +144,9 @@ def load_config(name_or_path: str | Path, overrides: dict[str, Any] | None = Non
     """Load a recipe strictly and apply ``key=value`` overrides (validated the same way).
 
     A recipe with a ``learner`` key is a multi-agent one and gives a
-    :class:`~dqjl_marl.train.marl_config.MarlConfig`; otherwise a :class:`TrainConfig`.
+    :class:`~dqjl_marl.train.marl_config.MarlConfig`; one with ``algorithm: dqfd`` the
+    learning recipe's :class:`~dqjl_marl.train.dqfd.DQfDConfig`; otherwise a
+    :class:`TrainConfig`.
     """
     from dqjl_marl.train.marl_config import is_marl_mapping, load_marl_config
 
@@ -152,7 +154,30 @@ def load_config(name_or_path: str | Path, overrides: dict[str, Any] | None = Non
     data = read_yaml(path)
     if is_marl_mapping(data):
         return load_marl_config(path, overrides, data=data)
+    if data.get("algorithm") == "dqfd":
+        from dqjl_marl.train.dqfd import load_dqfd_config
+
+        return load_dqfd_config(path, overrides, data=data)
     cfg = from_mapping(TrainConfig, data, source=str(path))
     if overrides:
         cfg = override(cfg, overrides, source="command-line overrides")
     return cfg
+
+
+def trainer_module(data: Mapping[str, Any]):
+    """The trainer module (``train``/``resume``) of a recipe or run config mapping: the
+    multi-agent one (``learner`` key), the learning recipe's (``algorithm: dqfd``) or the DQN
+    family's."""
+    from dqjl_marl.train.marl_config import is_marl_mapping
+
+    if is_marl_mapping(data):
+        from dqjl_marl.train import marl
+
+        return marl
+    if isinstance(data, Mapping) and data.get("algorithm") == "dqfd":
+        from dqjl_marl.train import dqfd
+
+        return dqfd
+    from dqjl_marl.train import central_dqn
+
+    return central_dqn

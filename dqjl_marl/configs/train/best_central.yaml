@@ -1,0 +1,48 @@
+# The project's recommended centralized recipe: n-step Double DQN from demonstrations (DQfD)
+# with a relation network over the vehicle rows, on the batched core. Every ingredient can be
+# switched off for an ablation (docs/results_learning.md).
+# `dqjl train --config best_central [scenario=realistic] [seed=1] [key=value ...]`. Every key is required.
+recipe: best                  # recipe name in tables and figures
+algorithm: dqfd               # the learning-recipe trainer (dqjl_marl/train/dqfd.py)
+scenario: paper               # scenario preset (paper, realistic, ...) or a preset YAML path
+env_overrides: {}             # scenario parameter overrides, e.g. {rho: 0.5}
+seed: 0                       # seeds env episode keys, demonstrations, exploration, network init, replay
+episodes: 6000                # budget: stop after this many finished training episodes
+num_envs: 32                  # batched environments stepped together
+network: relation             # relation (pairs of vehicle rows) | attention (Transformer over rows) | mlp (the paper's)
+embed_dim: 64                 # width of the set networks' row codes
+hidden: [128, 256]            # hidden sizes of network: mlp
+n_step: 8                     # n-step targets (a yield pays off after the ~11.5-step reaction)
+gamma: 0.99                   # discount
+reward_scale: 0.01            # rewards are multiplied by this inside the learner only
+lr: 5.0e-4                    # Adam learning rate
+batch_size: 128               # minibatch (agent + demonstration transitions)
+buffer_size: 200000           # agent replay capacity [transitions]
+learning_starts: 2000         # agent transitions before the first update after pre-training
+updates_per_step: 1           # gradient steps after each batched env step
+target_update: 500            # hard target update every this many gradient steps
+grad_clip: 10.0               # max gradient norm, or null
+demo_policy: safe_sequential  # demonstrator: safe_sequential | none (no demonstrations)
+demo_transitions: 50000       # transitions of demonstrator episodes kept in replay for good (0: none)
+demo_ratio: 0.25              # share of each batch drawn from the demonstrations
+margin: 0.1                   # large-margin loss margin (in scaled reward units: 10 reward points)
+margin_weight: 1.0            # weight of the margin loss (0: off)
+pretrain_updates: 3000        # updates on the demonstrations alone before interacting
+dagger_weight: 1.0            # margin loss weight on the agent's own transitions labelled by the demonstrator (DAgger), decaying to 0
+dagger_steps: 300000          # env transitions of that linear decay
+explore: candidates           # exploratory actions among: valid | shield | candidates
+eps_start: 0.2                # epsilon-greedy start
+eps_end: 0.02                 # epsilon after the decay
+eps_steps: 200000             # env transitions of the linear epsilon decay
+guide_start: 0.0              # probability that a step follows the demonstrator (decays to 0)
+guide_steps: 100000           # env transitions of the guide's linear decay
+eval_suite: heldout           # final evaluation suite: 500 fixed held-out scenarios
+eval_episodes: 500            # scenarios of the suite in the final evaluation (0 skips it)
+checkpoint_every: 2000        # write the `last` checkpoint every this many episodes
+best_window: 500              # `best` = best mean training return over this many recent episodes
+loss_log_every: 200           # log the mean loss every this many gradient steps
+threads: 1                    # torch.set_num_threads
+device: cpu                   # cpu (tested) or cuda[:N] for the network
+logger: csv                   # csv (metrics.csv) or tensorboard
+out_dir: runs                 # parent folder of the run folders
+progress: true                # show a tqdm bar

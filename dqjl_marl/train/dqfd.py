@@ -1,0 +1,531 @@
+"""The project's centralized learning recipe: n-step Double DQN from demonstrations (DQfD).
+
+Reads top to bottom like :mod:`dqjl_marl.train.central_dqn` (env -> model -> loss -> buffers ->
+collector -> loop) and reuses its loop, logger, checkpoint writer and final evaluation. What it
+adds are the ingredients of the learning issue, each one switchable in the recipe
+(``configs/train/best_central.yaml``) so that an ablation can remove it:
+
+1. **Vectorised collection** (``num_envs``): the batched numpy core, finished rows replaced.
+2. **Multi-step targets** (``n_step``): :class:`~dqjl_marl.train.seq_replay.SeqReplay`
+   computes the n-step Double-DQN target at sampling time (a yield pays off only after the
+   reaction delay, mean 11.5 steps).
+3. **Safe exploration** (``explore``): the exploratory action is drawn among
+   ``valid`` (every valid action), ``shield`` (what the rule shield passes: nobody or the
+   ``safe_sequential`` action) or ``candidates`` (nobody, the ``safe_sequential`` action, or the
+   rearmost uninstructed lane-0 vehicle: the planner's "pipelined pull-over"); and a
+   **guided behaviour policy** (``guide_start`` -> 0 over ``guide_steps``): with that
+   probability a whole step follows the demonstrator.
+4. **Demonstrations** (``demo_transitions``, ``demo_ratio``, ``margin``, ``margin_weight``,
+   ``pretrain_updates``): a fixed replay of demonstrator episodes (Hester et al. 2018) sampled
+   into every batch, with the large-margin loss
+   ``max_a [Q(s, a) + m 1(a != a_E)] - Q(s, a_E)`` on it, and a pre-training phase on the
+   demonstrations alone.
+5. **A network that fits the observation** (``network``): a relation network or an attention
+   encoder over the vehicle rows (:mod:`dqjl_marl.train.set_networks`), or the paper's MLP.
+
+At evaluation only the greedy network acts (``QPolicy``: masked argmax over the valid actions):
+no demonstrator, shield or guide is in the loop. Rewards are multiplied by ``reward_scale``
+inside the learner only (the logged returns are the env's).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Literal
+
+import numpy as np
+import torch
+from torch import nn
+
+from dqjl_marl import core
+from dqjl_marl.config import ConfigError, from_mapping, override, read_yaml
+from dqjl_marl.core.observation import CENTRAL_DIM
+from dqjl_marl.core.params import Params
+from dqjl_marl.core.state import State
+from dqjl_marl.policies.rules import to_central_action
+from dqjl_marl.policies.safe_sequential import safe_instructions
+from dqjl_marl.train import central_dqn as cdqn
+from dqjl_marl.train.config import check_env_overrides
+from dqjl_marl.train.networks import QNetwork
+from dqjl_marl.train.seq_replay import SeqReplay
+from dqjl_marl.train.set_networks import make_set_network
+from dqjl_marl.train.updaters import masked_values
+
+ALGORITHM = "dqfd"
+DEMONSTRATORS = ("safe_sequential", "none")
+EXPLORE_SETS = ("valid", "shield", "candidates")
+
+
+@dataclass(frozen=True)
+class DQfDConfig:
+    """The learning recipe (see ``configs/train/best_central.yaml`` for every key)."""
+
+    recipe: str
+    algorithm: Literal["dqfd"]
+    scenario: str
+    env_overrides: Any
+    seed: int
+    episodes: int
+    num_envs: int
+    network: Literal["relation", "attention", "mlp"]
+    embed_dim: int
+    hidden: tuple[int, ...]
+    n_step: int
+    gamma: float
+    reward_scale: float
+    lr: float
+    batch_size: int
+    buffer_size: int
+    learning_starts: int
+    updates_per_step: int
+    target_update: int
+    grad_clip: float | None
+    demo_policy: Literal["safe_sequential", "none"]
+    demo_transitions: int
+    demo_ratio: float
+    margin: float
+    margin_weight: float
+    pretrain_updates: int
+    dagger_weight: float
+    dagger_steps: int
+    explore: Literal["valid", "shield", "candidates"]
+    eps_start: float
+    eps_end: float
+    eps_steps: int
+    guide_start: float
+    guide_steps: int
+    eval_suite: str
+    eval_episodes: int
+    checkpoint_every: int
+    best_window: int
+    loss_log_every: int
+    threads: int
+    device: str
+    logger: Literal["csv", "tensorboard"]
+    out_dir: str
+    progress: bool
+
+    @property
+    def variant(self) -> str:
+        """Name in run folders and tables (the DQN family's ``variant``)."""
+        return ALGORITHM
+
+    def __post_init__(self) -> None:
+        from dqjl_marl.config import field_checker
+
+        need = field_checker(self)
+        check_env_overrides(self.env_overrides)
+        need(self.episodes >= 1, "episodes", ">= 1")
+        need(self.num_envs >= 1, "num_envs", ">= 1")
+        need(self.embed_dim >= 4, "embed_dim", ">= 4")
+        need(len(self.hidden) >= 1 and min(self.hidden) >= 1, "hidden", "non-empty, sizes >= 1")
+        need(self.n_step >= 1, "n_step", ">= 1")
+        need(0.0 <= self.gamma <= 1.0, "gamma", "in [0, 1]")
+        need(0.0 < self.reward_scale < math.inf, "reward_scale", "> 0 and finite")
+        need(0.0 < self.lr < math.inf, "lr", "> 0 and finite")
+        need(self.batch_size >= 2, "batch_size", ">= 2")
+        need(self.buffer_size >= self.num_envs, "buffer_size", ">= num_envs")
+        need(self.learning_starts >= 0, "learning_starts", ">= 0")
+        need(self.updates_per_step >= 0, "updates_per_step", ">= 0")
+        need(self.target_update >= 1, "target_update", ">= 1")
+        need(self.grad_clip is None or 0 < self.grad_clip < math.inf, "grad_clip",
+             "null or > 0")
+        need(self.demo_transitions >= 0, "demo_transitions", ">= 0")
+        need(0.0 <= self.demo_ratio < 1.0, "demo_ratio", "in [0, 1)")
+        need(self.demo_policy != "none" or self.demo_transitions == 0, "demo_transitions",
+             "0 when demo_policy is none")
+        need(self.demo_transitions > 0 or self.demo_ratio == 0.0, "demo_ratio",
+             "0 when there are no demonstrations (demo_transitions: 0)")
+        need(self.demo_transitions > 0 or self.pretrain_updates == 0, "pretrain_updates",
+             "0 when there are no demonstrations")
+        need(0.0 <= self.margin < math.inf, "margin", ">= 0 and finite")
+        need(0.0 <= self.margin_weight < math.inf, "margin_weight", ">= 0 and finite")
+        need(self.pretrain_updates >= 0, "pretrain_updates", ">= 0")
+        need(0.0 <= self.dagger_weight < math.inf, "dagger_weight", ">= 0 and finite")
+        need(self.demo_policy != "none" or self.dagger_weight == 0.0, "dagger_weight",
+             "0 when demo_policy is none")
+        need(self.dagger_steps >= 1, "dagger_steps", ">= 1")
+        need(0.0 <= self.eps_start <= 1.0, "eps_start", "in [0, 1]")
+        need(0.0 <= self.eps_end <= 1.0, "eps_end", "in [0, 1]")
+        need(self.eps_steps >= 1, "eps_steps", ">= 1")
+        need(0.0 <= self.guide_start <= 1.0, "guide_start", "in [0, 1]")
+        need(self.guide_steps >= 1, "guide_steps", ">= 1")
+        need(self.demo_policy != "none" or self.guide_start == 0.0, "guide_start",
+             "0 when demo_policy is none")
+        need(self.eval_episodes >= 0, "eval_episodes", ">= 0")
+        need(self.checkpoint_every >= 1, "checkpoint_every", ">= 1")
+        need(self.best_window >= 1, "best_window", ">= 1")
+        need(self.loss_log_every >= 1, "loss_log_every", ">= 1")
+        need(self.threads >= 1, "threads", ">= 1")
+        need(self.device == "cpu" or self.device.startswith("cuda"), "device",
+             "cpu or cuda[:N]")
+        need(bool(self.out_dir), "out_dir", "a non-empty path")
+
+
+def is_dqfd_mapping(data: Any) -> bool:
+    """Whether a recipe or run config mapping belongs to this trainer."""
+    return isinstance(data, dict) and data.get("algorithm") == ALGORITHM
+
+
+def load_dqfd_config(path: Path, overrides: dict[str, Any] | None = None, data=None):
+    data = read_yaml(path) if data is None else data
+    cfg = from_mapping(DQfDConfig, data, source=str(path))
+    if overrides:
+        cfg = override(cfg, overrides, source="command-line overrides")
+    return cfg
+
+
+# Factories ------------------------------------------------------------------------------------
+def make_network(cfg: DQfDConfig, params: Params) -> nn.Module:
+    """The recipe's Q-network: ``(..., K, 6) -> (..., K + 1)``."""
+    if cfg.network == "mlp":
+        return QNetwork(params, cfg.hidden)
+    return make_set_network(params, cfg.network, cfg.embed_dim)
+
+
+def demonstrator_actions(state: State, params: Params) -> np.ndarray:
+    """``(B,)`` centralized actions of ``safe_sequential`` (it instructs at most one vehicle
+    per step, so the conversion is exact)."""
+    return to_central_action(state, safe_instructions(state, params))
+
+
+def next_lane0_actions(state: State) -> np.ndarray:
+    """``(B,)`` the rearmost instructable lane-0 vehicle, or ``K`` (nobody) if there is none."""
+    can = core.observation.instructable(state) & (state.lane == 0)
+    score = np.where(can, state.x, np.inf)
+    return np.where(can.any(axis=1), score.argmin(axis=1), state.n_slots)
+
+
+def exploratory_actions(
+    kind: str, state: State, params: Params, mask: np.ndarray, rng: np.random.Generator
+) -> np.ndarray:
+    """``(B,)`` exploratory actions drawn uniformly from the set ``kind``:
+
+    - ``valid``: every valid action (the plain validity mask);
+    - ``shield``: what the rule shield passes: nobody, or the ``safe_sequential`` action;
+    - ``candidates``: nobody, the ``safe_sequential`` action or the rearmost uninstructed lane-0
+      vehicle (duplicates collapse: the draw is uniform over the distinct ones).
+
+    Every returned action is valid (``mask`` true): the shield set is a subset of the valid
+    actions by construction, and ``K`` (nobody) is always valid.
+    """
+    K = state.n_slots
+    if kind == "valid":
+        return cdqn.random_valid_actions(rng, mask)
+    cands = [np.full(state.batch_size, K), demonstrator_actions(state, params)]
+    if kind == "candidates":
+        cands.append(next_lane0_actions(state))
+    elif kind != "shield":
+        raise ValueError(f"explore {kind!r} is invalid; valid: {', '.join(EXPLORE_SETS)}")
+    c = np.stack(cands, axis=1)  # (B, C)
+    distinct = np.ones(c.shape, dtype=bool)
+    for j in range(1, c.shape[1]):
+        distinct[:, j] = (c[:, j : j + 1] != c[:, :j]).all(axis=1)
+    pick = cdqn.random_valid_actions(rng, distinct)
+    return c[np.arange(len(c)), pick]
+
+
+def linear(start: float, end: float, steps: int, t: int) -> float:
+    return start + (end - start) * min(1.0, t / steps)
+
+
+def margin_loss(q: torch.Tensor, mask: torch.Tensor, expert: torch.Tensor, margin: float):
+    """DQfD's large-margin loss ``max_a [Q(s, a) + m 1(a != a_E)] - Q(s, a_E)`` over the valid
+    actions, per sample (0 when the expert's action leads every other by at least ``m``)."""
+    bonus = torch.full_like(q, margin)
+    bonus.scatter_(1, expert[:, None], 0.0)
+    best = masked_values(q + bonus, mask).amax(dim=1)
+    return best - q.gather(1, expert[:, None]).squeeze(1)
+
+
+# The learner ---------------------------------------------------------------------------------
+class DQfDUpdater:
+    """n-step Double-DQN TD loss (Huber) + the demonstrations' margin loss; Adam; hard target
+    updates every ``target_update`` gradient steps."""
+
+    def __init__(
+        self, model: nn.Module, cfg: DQfDConfig, params: Params, device: torch.device
+    ) -> None:
+        self.cfg = cfg
+        self.device = device
+        self.model = model
+        self.target = make_network(cfg, params).to(device)
+        self.target.load_state_dict(model.state_dict())
+        self.target.requires_grad_(False)
+        self.optimizer = torch.optim.Adam(model.parameters(), lr=cfg.lr)
+        self.n_updates = 0
+        self.last = {"td": 0.0, "margin": 0.0}
+
+    def update(
+        self, batch: dict[str, torch.Tensor], n_demo: int, agent_weight: float = 0.0
+    ) -> float:
+        """One gradient step on ``batch`` whose last ``n_demo`` rows are demonstrations; the
+        margin loss weighs ``margin_weight`` on those and ``agent_weight`` on the agent's own
+        rows (labelled with the demonstrator's action: DAgger)."""
+        cfg, dev = self.cfg, self.device
+        b = {k: v.to(dev, non_blocking=True) for k, v in batch.items()}
+        n = b["obs"].shape[0]
+        both = self.model(torch.cat([b["obs"], b["next_obs"]]))
+        q, q_next_online = both[:n], both[n:]
+        with torch.no_grad():
+            a_star = masked_values(q_next_online, b["next_mask"]).argmax(dim=1, keepdim=True)
+            q_next = self.target(b["next_obs"]).gather(1, a_star).squeeze(1)
+            y = b["return"] * cfg.reward_scale + b["discount"] * (1 - b["terminated"]) * q_next
+        q_a = q.gather(1, b["action"][:, None]).squeeze(1)
+        td = nn.functional.smooth_l1_loss(q_a, y)
+        loss = td
+        m = torch.zeros((), device=dev)
+        w = torch.full((n,), agent_weight, device=dev)
+        if n_demo > 0:
+            w[n - n_demo:] = cfg.margin_weight
+        if agent_weight > 0 or (n_demo > 0 and cfg.margin_weight > 0):
+            per = margin_loss(q, _valid_mask(b["obs"]), b["expert"], cfg.margin)
+            m = (w * per).mean()
+            loss = loss + m
+        if not torch.isfinite(loss):
+            raise FloatingPointError(
+                f"non-finite training loss {loss.item()} at update {self.n_updates}; lower lr "
+                f"(= {cfg.lr}) or set grad_clip"
+            )
+        self.optimizer.zero_grad(set_to_none=True)
+        loss.backward()
+        if cfg.grad_clip is not None:
+            nn.utils.clip_grad_norm_(self.model.parameters(), cfg.grad_clip)
+        self.optimizer.step()
+        self.n_updates += 1
+        if self.n_updates % cfg.target_update == 0:
+            self.target.load_state_dict(self.model.state_dict())
+        self.last = {"td": float(td.detach()), "margin": float(m.detach())}
+        return float(loss.detach())
+
+    def state_dict(self) -> dict[str, Any]:
+        return {"target": self.target.state_dict(), "optimizer": self.optimizer.state_dict(),
+                "n_updates": self.n_updates}
+
+    def load_state_dict(self, sd: dict[str, Any]) -> None:
+        self.target.load_state_dict(sd["target"])
+        self.optimizer.load_state_dict(sd["optimizer"])
+        self.n_updates = int(sd["n_updates"])
+
+
+def _valid_mask(obs: torch.Tensor) -> torch.Tensor:
+    """``(N, K + 1)`` centralized action mask recomputed from observations: a row is
+    instructable while it is on the segment (non-zero row) with ``z = 0``; unconnected vehicles
+    are not in demonstrations (``safe_sequential`` never instructs them)."""
+    active = obs.abs().sum(-1) > 0
+    can = active & (obs[..., 3] == 0)
+    return torch.cat([can, torch.ones_like(can[:, :1])], dim=1)
+
+
+class DQfDTrainer(cdqn.CentralDQNTrainer):
+    """Train the learning recipe (see the module docstring); run folders as the DQN family's.
+
+    Args:
+        cfg: the recipe.
+        run_dir: the run folder; ``None`` picks :func:`~central_dqn.default_run_dir`.
+        resume: continue from ``run_dir/checkpoints/last.pt``.
+    """
+
+    CHECKPOINT_FORMAT = "dqjl-dqfd/1"
+
+    def __init__(self, cfg: DQfDConfig, run_dir: Path | None = None, resume: bool = False):
+        import collections
+        import time
+
+        self.cfg = cfg
+        torch.set_num_threads(cfg.threads)
+        torch.manual_seed(cfg.seed)
+        self.device = torch.device(cfg.device)
+
+        # env: the batched core ----------------------------------------------------------------
+        self.params = cdqn.scenario_params(cfg.scenario, cfg.env_overrides)
+        self.reset_rng = np.random.default_rng([cfg.seed, 0])
+        self.state = self._fresh_states()
+
+        # model and loss ----------------------------------------------------------------------
+        self.model = make_network(cfg, self.params).to(self.device)
+        self.updater = DQfDUpdater(self.model, cfg, self.params, self.device)
+        self.q_values = self._q_cpu
+
+        # buffers: the agent's own steps and the fixed demonstrations --------------------------
+        shape = (self.params.K, CENTRAL_DIM)
+        steps = max(1, cfg.buffer_size // cfg.num_envs)
+        self.buffer = SeqReplay(steps, cfg.num_envs, shape, self.params.n_actions, cfg.seed)
+        self.demos = None
+        if cfg.demo_transitions > 0:
+            d_steps = max(1, cfg.demo_transitions // cfg.num_envs)
+            self.demos = SeqReplay(d_steps, cfg.num_envs, shape, self.params.n_actions,
+                                   cfg.seed + 1)
+
+        # collector ---------------------------------------------------------------------------
+        self.explore_rng = np.random.default_rng([cfg.seed, 1])
+        self._obs = None
+
+        # counters (the names the shared loop, logger and checkpoint writer use) --------------
+        self.env_steps = 0
+        self.episodes_done = 0
+        self.pretrained = False
+        self.loss_sum, self.loss_n = 0.0, 0
+        self.recent = collections.deque(maxlen=cfg.best_window)
+        self.best_score = -math.inf
+        self.wall_s = 0.0
+        self.collect_s = self.update_s = 0.0
+        self._t0 = time.perf_counter()
+        self._stop = False
+
+        # run folder and logger -------------------------------------------------------------
+        self._open_run_folder(run_dir, resume)
+
+    def _q_cpu(self, obs: torch.Tensor) -> torch.Tensor:
+        return self.model(obs.to(self.device)).cpu()
+
+    # --- demonstrations -------------------------------------------------------------------
+    def _fill_demos(self) -> None:
+        """Run the demonstrator on fresh training scenarios until the demo replay is full.
+        Its episodes use their own key stream, so the agent's training scenarios are the same
+        with and without demonstrations."""
+        rng = np.random.default_rng([self.cfg.seed, 2])
+        p, B = self.params, self.cfg.num_envs
+        s = core.sample(p, core.keys_from_generator(rng, B))
+        for _ in range(self.demos.T):
+            obs, mask = core.observation.central(s), core.observation.action_mask(s)
+            a = demonstrator_actions(s, p)
+            s2, res = core.step(s, core.central_instructions(s, a), p)
+            self.demos.add(obs, a, res.reward.astype(np.float32), res.terminated, s2.done,
+                           core.observation.central(s2), core.observation.action_mask(s2), a)
+            if s2.done.any():
+                s2 = core.where(s2.done, core.sample(p, core.keys_from_generator(rng, B)), s2)
+            s = s2
+            del mask
+
+    def _pretrain(self) -> None:
+        cfg = self.cfg
+        if self.demos is not None:
+            self._fill_demos()
+            for _ in range(cfg.pretrain_updates):
+                batch = self.demos.sample(cfg.batch_size, cfg.n_step, cfg.gamma)
+                self._log_loss(self.updater.update(batch, cfg.batch_size), 0.0)
+        self.pretrained = True
+
+    def _log_loss(self, loss: float, eps: float) -> None:
+        self.loss_sum += loss
+        self.loss_n += 1
+        if self.updater.n_updates % self.cfg.loss_log_every == 0:
+            self.log.loss(self.episodes_done, self.env_steps, self.updater.n_updates,
+                          eps, self.loss_sum / self.loss_n, self._wall())
+            self.loss_sum, self.loss_n = 0.0, 0
+
+    # --- one iteration of the loop ----------------------------------------------------------
+    def _collect_and_update(self) -> None:
+        import time
+
+        cfg, p = self.cfg, self.params
+        if not self.pretrained:
+            self._pretrain()
+        t_collect = time.perf_counter()
+        s = self.state
+        if self._obs is None:
+            self._obs = core.observation.central(s), core.observation.action_mask(s)
+        obs, mask = self._obs
+        eps = linear(cfg.eps_start, cfg.eps_end, cfg.eps_steps, self.env_steps)
+        guide = linear(cfg.guide_start, 0.0, cfg.guide_steps, self.env_steps)
+        rng = self.explore_rng
+        B = cfg.num_envs
+        u = rng.random(2 * B)
+        actions = cdqn.greedy_actions(self.q_values, obs, mask)
+        explores = u[:B] < eps
+        if explores.any():
+            rand = exploratory_actions(cfg.explore, s, p, mask, rng)
+            actions = np.where(explores, rand, actions)
+        if guide > 0:
+            guided = u[B:] < guide
+            if guided.any():
+                actions = np.where(guided, demonstrator_actions(s, p), actions)
+        expert = demonstrator_actions(s, p) if cfg.demo_policy != "none" else actions
+        s2, res = core.step(s, core.central_instructions(s, actions), p)
+        obs2, mask2 = core.observation.central(s2), core.observation.action_mask(s2)
+        self.buffer.add(obs, actions, res.reward.astype(np.float32), res.terminated, s2.done,
+                        obs2, mask2, expert)
+        self.env_steps += B
+        done = s2.done
+        if done.any():
+            for i in np.flatnonzero(done):
+                m = {"return": float(s2.ep_return[i]), "length": int(s2.t[i]),
+                     "clear_time": float(s2.clear_time[i]), "collided": bool(s2.collided[i])}
+                self.episodes_done += 1
+                self.recent.append(m["return"])
+                self.log.episode(self.episodes_done, self.env_steps, self.updater.n_updates,
+                                 m, eps, self._wall())
+            s2 = core.where(done, self._fresh_states(), s2)
+            obs2, mask2 = core.observation.central(s2), core.observation.action_mask(s2)
+        self.state, self._obs = s2, (obs2, mask2)
+        t_update = time.perf_counter()
+        self.collect_s += t_update - t_collect
+        if self.env_steps >= cfg.learning_starts:
+            n_demo = round(cfg.batch_size * cfg.demo_ratio) if self.demos else 0
+            for _ in range(cfg.updates_per_step):
+                batch = self.buffer.sample(cfg.batch_size - n_demo, cfg.n_step, cfg.gamma)
+                if n_demo:
+                    d = self.demos.sample(n_demo, cfg.n_step, cfg.gamma)
+                    batch = {k: torch.cat([batch[k], d[k]]) for k in batch}
+                dag = linear(cfg.dagger_weight, 0.0, cfg.dagger_steps, self.env_steps)
+                self._log_loss(self.updater.update(batch, n_demo, dag), eps)
+        self.update_s += time.perf_counter() - t_update
+
+    # --- checkpoints ----------------------------------------------------------------------
+    def _payload(self, metrics_offset: int) -> dict[str, Any]:
+        out = super()._payload(metrics_offset)
+        out["demos"] = None if self.demos is None else self.demos.state_dict()
+        out["counters"]["pretrained"] = self.pretrained
+        return out
+
+    def _restore_learner(self, data: dict[str, Any]) -> None:
+        super()._restore_learner(data)
+        if self.demos is not None:
+            self.demos.load_state_dict(data["demos"])
+        self.pretrained = bool(data["counters"]["pretrained"])
+
+    def finish(self) -> dict[str, Any]:
+        self.model.cpu()
+        self.q_values = self.model
+        return super().finish()
+
+
+# Entry points ---------------------------------------------------------------------------------
+def load_run_config(run_dir: Path) -> DQfDConfig:
+    return cdqn.read_run_config(run_dir, DQfDConfig)
+
+
+def load_model(run_dir: Path, checkpoint: str = "best"):
+    """``(model, config, params)`` of a learning-recipe run's checkpoint (on the CPU)."""
+    from dqjl_marl.train import checkpoint as ckpt
+
+    cfg = load_run_config(run_dir)
+    params = cdqn.scenario_params(cfg.scenario, cfg.env_overrides)
+    path = Path(run_dir) / "checkpoints" / f"{checkpoint}.pt"
+    data = ckpt.load(path, DQfDTrainer.CHECKPOINT_FORMAT)
+    torch.set_num_threads(cfg.threads)
+    model = make_network(cfg, params)
+    try:
+        model.load_state_dict(data["model"])
+    except (KeyError, RuntimeError) as exc:
+        raise ckpt.CheckpointError(f"{path}: model does not match the run's config ({exc})") \
+            from None
+    return model.eval(), cfg, params
+
+
+def train(cfg: DQfDConfig, run_dir: Path | None = None) -> dict[str, Any]:
+    """Train from scratch; returns ``{"summary", "eval"}``."""
+    return DQfDTrainer(cfg, run_dir).run()
+
+
+def resume(run_dir: Path, overrides: dict[str, Any] | None = None) -> dict[str, Any]:
+    """Continue ``run_dir`` from its last checkpoint."""
+    run_dir = Path(run_dir)
+    cfg = cdqn.resume_config(load_run_config(run_dir), overrides)
+    return DQfDTrainer(cfg, run_dir, resume=True).run()
+
+
+__all__ = ["ConfigError", "DQfDConfig", "DQfDTrainer", "load_model", "resume", "train"]

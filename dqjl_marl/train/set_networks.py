@@ -1,0 +1,157 @@
+"""Permutation-aware Q-networks over the set of vehicle rows (the learning issue's ingredient 6).
+
+The centralized observation is a set of ``K`` vehicle rows ``[x, y, v, z, b*, l]`` (padding and
+departed rows zero), and the action is "which row yields now" or "nobody". The paper's flat MLP
+has to learn the same geometric rule once per slot position; these networks share one per-row
+(and per-pair) function across the slots, so a rule learned for one vehicle holds for all, and
+the Q-value of "instruct row ``i``" is a function of row ``i`` and of the other rows as a set.
+
+- :class:`RelationQNetwork` (``network: relation``): a relation network. For every ordered pair
+  ``(i, j)`` a shared MLP sees both rows plus their bumper gaps in metres (front of one minus
+  rear of the other, both ways) and whether they share a lane; the pair codes are max- and
+  mean-pooled over ``j`` (masked to vehicles on the segment), joined with row ``i``'s own code,
+  and a shared head gives ``Q(s, i)``. ``Q(s, nobody)`` comes from the pooled row codes. Sharp
+  conditions such as "every lane-1 vehicle behind ``i``'s rear has stopped" are a max over
+  pairs, which this form computes directly.
+- :class:`AttentionQNetwork` (``network: attention``): rows embedded by a shared MLP, then
+  ``n_layers`` Transformer encoder layers with the padding masked out; same heads.
+
+Both normalise the SI inputs inside the model (like :mod:`dqjl_marl.train.networks`), take a
+``(..., K, 6)`` observation and return ``(..., K + 1)`` action values, so every consumer of the
+flat Q-network (``QPolicy``, evaluation, SUMO) takes them unchanged. ``LayerNorm`` follows each
+hidden layer (it keeps the TD targets' scale in check, as in PQN).
+"""
+
+from __future__ import annotations
+
+import torch
+from torch import nn
+
+from dqjl_marl.core.params import Params
+from dqjl_marl.train.networks import feature_scales
+
+GAP_SCALE = 10.0
+"""Metres per unit of the pairwise gap features (``d = 0.2 m`` becomes 0.02)."""
+
+
+def _block(n_in: int, n_out: int) -> nn.Sequential:
+    return nn.Sequential(nn.Linear(n_in, n_out), nn.LayerNorm(n_out), nn.ReLU())
+
+
+class _SetQBase(nn.Module):
+    """Shared input normalisation and the two heads (per-row Q and "nobody" Q)."""
+
+    ROW_DIM = 8  # the 6 normalised features, the rear position / L, the on-segment flag
+
+    def __init__(self, params: Params, embed_dim: int) -> None:
+        super().__init__()
+        self.n_slots = params.K
+        self.n_actions = params.n_actions
+        self.register_buffer("scale", feature_scales(params))
+        self.register_buffer("road_length", torch.tensor(float(params.road_length)))
+        self.row_head = nn.Sequential(_block(embed_dim, embed_dim), nn.Linear(embed_dim, 1))
+        self.none_head = nn.Sequential(_block(2 * embed_dim, embed_dim), nn.Linear(embed_dim, 1))
+
+    def rows(self, obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """``(..., K, ROW_DIM)`` normalised rows and the ``(..., K)`` on-segment mask."""
+        active = obs.abs().sum(-1) > 0
+        rear = (obs[..., 0] - obs[..., 5]) / self.road_length
+        feats = torch.cat(
+            [obs / self.scale, rear.unsqueeze(-1), active.unsqueeze(-1).to(obs.dtype)], dim=-1
+        )
+        return feats, active
+
+    def heads(self, emb: torch.Tensor, active: torch.Tensor) -> torch.Tensor:
+        """``(..., K, E)`` row codes -> ``(..., K + 1)`` action values."""
+        q_rows = self.row_head(emb).squeeze(-1)
+        w = active.to(emb.dtype).unsqueeze(-1)
+        mean = (emb * w).sum(-2) / w.sum(-2).clamp(min=1.0)
+        mx = torch.where(active.unsqueeze(-1), emb, torch.finfo(emb.dtype).min).amax(-2)
+        mx = torch.where(active.any(-1, keepdim=True), mx, torch.zeros_like(mx))
+        q_none = self.none_head(torch.cat([mean, mx], dim=-1))
+        return torch.cat([q_rows, q_none], dim=-1)
+
+
+class RelationQNetwork(_SetQBase):
+    """Relation network over vehicle pairs (see the module docstring).
+
+    Args:
+        params: scenario parameters (``K`` and the normalisation scales).
+        embed_dim: width of the row codes.
+        pair_dim: width of the pair codes (the ``K x K`` part: the cost of the network).
+    """
+
+    def __init__(self, params: Params, embed_dim: int = 64, pair_dim: int = 32) -> None:
+        super().__init__(params, embed_dim)
+        r, e, p = self.ROW_DIM, embed_dim, pair_dim
+        self.row_enc = _block(r, e)
+        # The pair layer is linear in [row i, row j, gaps]: the row parts are computed once per
+        # row and broadcast, so only the 3 gap features cost K x K work before the ReLU.
+        self.pair_i = nn.Linear(r, p)
+        self.pair_j = nn.Linear(r, p, bias=False)
+        self.pair_g = nn.Linear(3, p, bias=False)
+        self.mix = nn.Sequential(_block(e + 2 * p, e), _block(e, e))
+
+    def forward(self, obs: torch.Tensor) -> torch.Tensor:
+        """``(..., K, 6)`` observation -> ``(..., K + 1)`` action values."""
+        lead = obs.shape[:-2]
+        obs = obs.reshape(-1, *obs.shape[-2:])
+        feats, active = self.rows(obs)
+        K = feats.shape[-2]
+        x, length, lane = obs[..., 0], obs[..., 5], obs[..., 1]
+        # gap_ij: rear of j minus front of i (j ahead of i); gap_ji: rear of i minus front of j.
+        gap_ij = (x.unsqueeze(1) - length.unsqueeze(1) - x.unsqueeze(2)) / GAP_SCALE
+        gap_ji = (x.unsqueeze(2) - length.unsqueeze(2) - x.unsqueeze(1)) / GAP_SCALE
+        same = (lane.unsqueeze(1) == lane.unsqueeze(2)).to(obs.dtype)
+        g = torch.stack([gap_ij.clamp(-5, 5), gap_ji.clamp(-5, 5), same], dim=-1)
+        codes = torch.relu(
+            self.pair_i(feats).unsqueeze(2) + self.pair_j(feats).unsqueeze(1) + self.pair_g(g)
+        )  # (N, K_i, K_j, P)
+        other = active.unsqueeze(1) & ~torch.eye(K, dtype=torch.bool, device=obs.device)
+        w = other.to(codes.dtype).unsqueeze(-1)
+        mean = (codes * w).sum(2) / w.sum(2).clamp(min=1.0)
+        mx = (codes * w).amax(2)  # codes >= 0, so masked entries (0) never win over a real one
+        emb = self.mix(torch.cat([self.row_enc(feats), mean, mx], dim=-1))
+        return self.heads(emb, active).reshape(*lead, self.n_actions)
+
+
+class AttentionQNetwork(_SetQBase):
+    """Transformer encoder over the vehicle rows (see the module docstring).
+
+    Args:
+        params: scenario parameters.
+        embed_dim: model width.
+        n_layers: encoder layers.
+        n_heads: attention heads.
+    """
+
+    def __init__(
+        self, params: Params, embed_dim: int = 64, n_layers: int = 2, n_heads: int = 4
+    ) -> None:
+        super().__init__(params, embed_dim)
+        self.row_enc = nn.Sequential(
+            _block(self.ROW_DIM, embed_dim), nn.Linear(embed_dim, embed_dim)
+        )
+        layer = nn.TransformerEncoderLayer(
+            embed_dim, n_heads, dim_feedforward=2 * embed_dim, dropout=0.0, batch_first=True,
+        )
+        self.encoder = nn.TransformerEncoder(layer, n_layers, enable_nested_tensor=False)
+
+    def forward(self, obs: torch.Tensor) -> torch.Tensor:
+        lead = obs.shape[:-2]
+        obs = obs.reshape(-1, *obs.shape[-2:])
+        feats, active = self.rows(obs)
+        # An empty row set would give NaN attention weights: let such rows attend to slot 0.
+        pad = ~active
+        pad[:, 0] &= active.any(-1)
+        emb = self.encoder(self.row_enc(feats), src_key_padding_mask=pad)
+        return self.heads(emb, active).reshape(*lead, self.n_actions)
+
+
+def make_set_network(params: Params, kind: str, embed_dim: int) -> nn.Module:
+    """``relation`` or ``attention``; anything else is a ValueError naming the valid kinds."""
+    if kind == "relation":
+        return RelationQNetwork(params, embed_dim)
+    if kind == "attention":
+        return AttentionQNetwork(params, embed_dim)
+    raise ValueError(f"network {kind!r} is invalid; valid: relation, attention, mlp")
