@@ -23,8 +23,21 @@ app = typer.Typer(
 )
 
 
+def _print_version(value: bool) -> None:
+    if value:
+        from dqjl_marl import __version__
+
+        typer.echo(f"dqjl_marl {__version__}")
+        raise typer.Exit()
+
+
 @app.callback()
-def _root() -> None:
+def _root(
+    version: bool = typer.Option(
+        False, "--version", callback=_print_version, is_eager=True,
+        help="Print the dqjl_marl version and exit.",
+    ),
+) -> None:
     """Dynamic queue-jump lanes for emergency vehicles: simulate, train, evaluate, validate."""
     # A callback keeps `dqjl <command>` a command group even while only one command exists.
 

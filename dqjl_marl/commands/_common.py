@@ -3,11 +3,25 @@
 from __future__ import annotations
 
 import contextlib
+import sys
 from collections.abc import Iterator
 
 import typer
 
 from dqjl_marl.config import ConfigError
+
+PROGRESS_HELP = "tqdm progress bars (default: on when stderr is a terminal)"
+
+
+def default_progress(flag: bool | None) -> bool:
+    """``--progress/--no-progress`` as given, else on exactly when stderr is a terminal (so a
+    long command shows a bar in a shell and writes none into a log file)."""
+    if flag is not None:
+        return bool(flag)
+    try:
+        return sys.stderr.isatty()
+    except (AttributeError, ValueError):  # a closed or replaced stderr
+        return False
 
 
 @contextlib.contextmanager

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import typer
 
-from dqjl_marl.commands._common import user_errors
+from dqjl_marl.commands._common import PROGRESS_HELP, default_progress, user_errors
 
 
 def register(app: typer.Typer) -> None:
@@ -32,7 +32,7 @@ def register(app: typer.Typer) -> None:
         baseline: str = typer.Option(
             None, "--baseline", help="siren evaluation folder of the same suite (default: rerun)"
         ),
-        progress: bool = typer.Option(True, "--progress/--no-progress"),
+        progress: bool = typer.Option(None, "--progress/--no-progress", help=PROGRESS_HELP),
         executor: str = typer.Option("process", "--executor", help="process or ray"),
         ray_address: str = typer.Option(None, "--ray-address", help="Ray cluster address"),
     ) -> None:
@@ -44,7 +44,8 @@ def register(app: typer.Typer) -> None:
             res = evaluate(
                 policy, suite, out=out, workers=workers, shield=shield, preset=preset,
                 overrides=parse_overrides(set_ or []),
-                shard_size=shard_size, seed=seed, progress=progress, baseline=baseline,
+                shard_size=shard_size, seed=seed, progress=default_progress(progress),
+                baseline=baseline,
                 executor=_ray(workers, ray_address) if executor == "ray" else executor,
             )
             typer.echo(TABLE_HEADER)

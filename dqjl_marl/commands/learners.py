@@ -6,7 +6,7 @@ from pathlib import Path
 
 import typer
 
-from dqjl_marl.commands._common import user_errors
+from dqjl_marl.commands._common import PROGRESS_HELP, default_progress, user_errors
 
 
 def learners_command(
@@ -23,7 +23,7 @@ def learners_command(
     workers: int = typer.Option(1, "--workers", help="evaluation processes"),
     no_eval: bool = typer.Option(False, "--no-eval", help="learning curves only"),
     window: int = typer.Option(100, "--window", help="running-mean window (episodes)"),
-    progress: bool = typer.Option(False, "--progress/--no-progress"),
+    progress: bool = typer.Option(None, "--progress/--no-progress", help=PROGRESS_HELP),
 ) -> None:
     """Learning curves vs env steps and wall time, final table on suites x rho (with siren and
     none), marl-eval JSON, IQM and performance-profile figures; writes everything under --out."""
@@ -38,7 +38,7 @@ def learners_command(
             raise ValueError(f"--window {window} is invalid; valid: >= 1")
         res = compare_learners(runs, out, suites=suite or ["heldout"], rhos=parse_rhos(rho),
                                episodes=episodes, workers=workers, evaluate=not no_eval,
-                               window=window, progress=progress)
+                               window=window, progress=default_progress(progress))
         if res.table:
             typer.echo(res.table)
         for n in res.notes:

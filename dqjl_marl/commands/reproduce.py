@@ -7,7 +7,7 @@ from pathlib import Path
 
 import typer
 
-from dqjl_marl.commands._common import user_errors
+from dqjl_marl.commands._common import PROGRESS_HELP, default_progress, user_errors
 
 
 def reproduce_command(
@@ -34,7 +34,7 @@ def reproduce_command(
         None, "--docs-copy", help="also write report.md with small PNGs into this folder "
         "(e.g. docs/report_quick)"
     ),
-    progress: bool = typer.Option(False, "--progress/--no-progress", help="tqdm bars"),
+    progress: bool = typer.Option(None, "--progress/--no-progress", help=PROGRESS_HELP),
 ) -> None:
     """Reproduce the paper's experiments: every stage is skipped when its outputs exist."""
     with user_errors():
@@ -54,7 +54,8 @@ def reproduce_command(
             markers = run_reproduce(
                 prof, out_dir, executor=executor, workers=workers, ray_address=ray_address,
                 stages=[s.strip() for s in stages.split(",") if s.strip()] if stages else None,
-                docs_copy=docs_copy, command=cmd, progress=progress,
+                docs_copy=docs_copy, command=cmd,
+                progress=default_progress(progress),
                 log=lambda m: typer.echo(m, err=True),
             )
         except KeyboardInterrupt:

@@ -12,7 +12,7 @@ from pathlib import Path
 
 import typer
 
-from dqjl_marl.commands._common import user_errors
+from dqjl_marl.commands._common import PROGRESS_HELP, default_progress, user_errors
 
 
 def register(app: typer.Typer) -> None:
@@ -38,6 +38,7 @@ def sensitivity(
     limit: int | None = typer.Option(
         None, "--limit", help="Only the first N scenarios of every cell (smoke runs)."
     ),
+    progress: bool = typer.Option(None, "--progress/--no-progress", help=PROGRESS_HELP),
     pullover: str = typer.Option(
         "park", "--pullover",
         help="EMV-lane yielders leave by a roadside parking stop (park) or a gap-respecting "
@@ -77,7 +78,8 @@ def sensitivity(
 
         ex = make_executor(executor, workers=workers, address=ray_address)
         try:
-            run_study(spec, out, workers=workers, timeout_s=timeout_s, executor=ex)
+            run_study(spec, out, workers=workers, timeout_s=timeout_s, executor=ex,
+                      progress=default_progress(progress))
         finally:
             ex.close()
     typer.echo(f"results in {out} (episodes.csv, summary.md, sensitivity.png, heatmap.png)")
