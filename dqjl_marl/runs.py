@@ -108,6 +108,9 @@ def read_run_config(run_dir: str | Path, schema: type):
     data = read_yaml(path)
     # Runs written before recipes had ``env_overrides`` trained on the plain preset.
     data.setdefault("env_overrides", {})
+    if "learner" in data:  # multi-agent runs from before the batched env trained on PettingZoo
+        data.setdefault("env_backend", "pettingzoo")
+        data.setdefault("num_envs", 1)
     return from_mapping(schema, data, source=str(path))
 
 

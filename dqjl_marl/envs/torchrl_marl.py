@@ -2,7 +2,8 @@
 
 Description:
     The decentralized DQJL problem of :class:`dqjl_marl.envs.parallel.DQJLParallelEnv` (one
-    agent per vehicle, SPEC 3, 5, 6) as a TorchRL ``EnvBase`` with ``batch_size=[B]``: one
+    agent per vehicle, docs/model.md §3, §5, §6) as a TorchRL ``EnvBase`` with
+    ``batch_size=[B]``: one
     :class:`dqjl_marl.core.State` of ``B`` rows is stepped at once, so ``B`` environments cost
     one vectorised core step (no Python loop over environments or vehicles). The keys are those
     of TorchRL's ``PettingZooWrapper`` over the PettingZoo env (``categorical_actions=True,
@@ -33,7 +34,7 @@ Observation Space:
 
 Rewards:
     ``("vehicle", "reward")`` ``(B, K, 1)``: ``reward="team"`` gives every agent that was live
-    at the start of the step the SPEC reward (``-N_0``, or the collision reward);
+    at the start of the step the reward of docs/model.md §5 (``-N_0``, or the collision reward);
     ``"individual"`` its own lane-0 / collision part (as the PettingZoo env). Agents that were
     not live get 0.
 

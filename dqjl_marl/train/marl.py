@@ -43,6 +43,7 @@ from torch import nn
 
 from dqjl_marl import core
 from dqjl_marl.config import to_dict
+from dqjl_marl.core.metrics import row as metrics_row
 from dqjl_marl.core.params import Params
 from dqjl_marl.policies.rules import Policy
 from dqjl_marl.train import checkpoint as ckpt
@@ -51,6 +52,7 @@ from dqjl_marl.train.central_dqn import (
     read_run_config,
     resume_with,
     scenario_params,
+    state_to_dict,
     write_text_atomic,
 )
 from dqjl_marl.train.marl_config import MarlConfig
@@ -86,8 +88,16 @@ def _wrapper_class():
     return DQJLPettingZooWrapper
 
 
-def make_env(cfg: MarlConfig, params: Params):
-    """``PettingZooWrapper`` over the DQJL ParallelEnv, one group ``vehicle`` of all agents."""
+def make_env(cfg: MarlConfig, params: Params, backend: str | None = None):
+    """The recipe's env (``backend`` overrides ``cfg.env_backend``): ``batched``, the native
+    :class:`~dqjl_marl.envs.torchrl_marl.DQJLMultiAgentEnv` with ``num_envs`` rows;
+    ``pettingzoo``, TorchRL's ``PettingZooWrapper`` over the DQJL ParallelEnv. Both have one
+    group ``vehicle`` of all agents and the same keys."""
+    if (backend or cfg.env_backend) == "batched":
+        from dqjl_marl.envs.torchrl_marl import DQJLMultiAgentEnv
+
+        return DQJLMultiAgentEnv(params, batch_size=cfg.num_envs, seed=cfg.seed,
+                                 observation=cfg.observation, reward=cfg.reward)
     from dqjl_marl.envs.parallel import DQJLParallelEnv
 
     pz = DQJLParallelEnv(params, observation=cfg.observation, reward=cfg.reward,
@@ -294,6 +304,9 @@ class MarlTrainer:
         # env -------------------------------------------------------------------------------
         self.env = make_env(cfg, self.params)
         self.episode_rng = np.random.default_rng([cfg.seed, 2])
+        self.batched = cfg.env_backend == "batched"
+        if self.batched:  # the env draws its episode keys from the trainer's generator
+            self.env._rng = self.episode_rng
         self.td = None  # the current step's tensordict (None between episodes)
         self.expl = ExplorationType.RANDOM
 
@@ -349,17 +362,20 @@ class MarlTrainer:
         return cfg.eps_start + (cfg.eps_end - cfg.eps_start) * frac
 
     def _reset(self) -> None:
-        self.td = self.env.reset(seed=int(self.episode_rng.integers(2**31 - 1)))
+        if self.batched:
+            self.td = self.env.reset()
+        else:
+            self.td = self.env.reset(seed=int(self.episode_rng.integers(2**31 - 1)))
 
     def _team_reward(self, td) -> torch.Tensor:
-        """Root ``(1,)`` team reward of a step (VDN/QMIX): the team reward every acting agent got
-        (``reward=team``) or the sum of the individual rewards (``reward=individual``)."""
+        """Root ``(..., 1)`` team reward of a step (VDN/QMIX): the team reward every acting agent
+        got (``reward=team``) or the sum of the individual rewards (``reward=individual``)."""
         r = td["next", G, "reward"].squeeze(-1)
         m = td[G, "mask"].to(r.dtype)
-        tot = (r * m).sum()
+        tot = (r * m).sum(-1, keepdim=True)
         if self.cfg.reward == "team":
-            tot = tot / m.sum().clamp_min(1.0)
-        return tot.reshape(1)
+            tot = tot / m.sum(-1, keepdim=True).clamp_min(1.0)
+        return tot
 
     def _env_step(self):
         """One env step of the exploring policy; returns the transition tensordict."""
@@ -374,7 +390,7 @@ class MarlTrainer:
             self.models["explorer"](td)
         td = self.env.step(td)
         td["next", "reward"] = self._team_reward(td)
-        self.env_steps += 1
+        self.env_steps += max(int(td.numel()), 1)
         keep = [*_OBS_KEYS, _k("action")]
         if not self.cfg.value_based:
             keep.append(_k("action_log_prob"))
@@ -386,7 +402,19 @@ class MarlTrainer:
             # bootstrap value that a truncation must keep.
             term = trans["next", G, "terminated"].squeeze(-1)
             trans["next", G, "mask"] = trans[G, "mask"] & ~term
-        if bool(td["next", "done"]):
+        if self.batched:
+            done = td["next", "done"].reshape(-1)
+            nxt = step_mdp(td, exclude_action=True)
+            if bool(done.any()):
+                rows = np.flatnonzero(done.numpy())
+                final = core.take(self.env.state, rows)  # before the reset replaces them
+                ms = core.episode_metrics(final, self.params, complete_emv=False)
+                for j in range(len(rows)):  # one log row per finished episode
+                    self._episode_end(metrics_row(ms, j))
+                nxt["_reset"] = td["next", "done"]
+                nxt = self.env.reset(nxt)
+            self.td = nxt
+        elif bool(td["next", "done"]):
             m = self.env._env.episode_metrics  # the ParallelEnv's metrics (model.md §7)
             self.td = None
             self._episode_end(m)
@@ -430,32 +458,47 @@ class MarlTrainer:
 
     # --- one round: an episode (value-based) or a batch of episodes (PPO) ---------------------
     def _value_episode(self) -> None:
+        """PettingZoo: one episode; batched: one step of all ``num_envs`` rows. Gradient rounds
+        come every ``train_every`` env steps either way (a batched step of ``B`` rows may
+        cross several multiples of it, and then runs that many rounds)."""
         cfg = self.cfg
         while True:
             t = time.perf_counter()
+            before = self.env_steps
             trans = self._env_step()
-            self.buffer.add(trans)
+            if self.batched:
+                self.buffer.extend(trans)
+            else:
+                self.buffer.add(trans)
             t2 = time.perf_counter()
             self.collect_s += t2 - t
-            if self.env_steps % cfg.train_every == 0 and len(self.buffer) >= cfg.learning_starts:
-                for _ in range(cfg.updates_per_train):
+            rounds = self.env_steps // cfg.train_every - before // cfg.train_every
+            if rounds and len(self.buffer) >= cfg.learning_starts:
+                for _ in range(rounds * cfg.updates_per_train):
                     self._log_loss(self._grad_step(self._value_loss(self.buffer.sample())))
                 self.update_s += time.perf_counter() - t2
-            if self.td is None:
+            if self.td is None or self.batched:
                 return
 
     def _ppo_batch(self) -> None:
         cfg = self.cfg
         t = time.perf_counter()
         steps = []
-        for _ in range(cfg.episodes_per_batch):
-            while True:
+        if self.batched:  # all rows, until episodes_per_batch episodes have finished
+            start = self.episodes_done
+            while (self.episodes_done - start < cfg.episodes_per_batch
+                   and self.episodes_done < cfg.episodes):
                 steps.append(self._env_step())
-                if self.td is None:
+            batch = torch.stack(steps, dim=1)  # (B, T): GAE runs along T
+        else:
+            for _ in range(cfg.episodes_per_batch):
+                while True:
+                    steps.append(self._env_step())
+                    if self.td is None:
+                        break
+                if self.episodes_done >= cfg.episodes:
                     break
-            if self.episodes_done >= cfg.episodes:
-                break
-        batch = torch.stack(steps)
+            batch = torch.stack(steps)
         t2 = time.perf_counter()
         self.collect_s += t2 - t
         loss = self.loss
@@ -467,6 +510,7 @@ class MarlTrainer:
             mean = masked_mean(adv.squeeze(-1), batch[G, "mask"])
             var = masked_mean((adv - mean).pow(2).squeeze(-1), batch[G, "mask"])
             batch[G, "advantage"] = torch.where(m, (adv - mean) / (var.sqrt() + 1e-8), 0.0)
+        batch = batch.reshape(-1)
         n = batch.shape[0]
         losses = []
         for _ in range(cfg.ppo_epochs):
@@ -502,6 +546,9 @@ class MarlTrainer:
             "optim": self.optim.state_dict(),
             "target_counter": getattr(self.target, "counter", None),
             "buffer": self.buffer.state_dict() if self.buffer is not None else None,
+            # batched backend: the rows' core states (checkpoints fall between steps, with
+            # episodes in progress); the PettingZoo path checkpoints between episodes
+            "env_state": ckpt.to_plain(state_to_dict(self.env.state)) if self.batched else None,
             "rng": {"episode": self.episode_rng.bit_generator.state,
                     "torch": torch.get_rng_state()},
             "counters": {
@@ -525,6 +572,9 @@ class MarlTrainer:
         if self.buffer is not None:
             self.buffer.load_state_dict(data["buffer"])
         self.episode_rng.bit_generator.state = data["rng"]["episode"]
+        if self.batched:
+            self.td = self.env.set_core_state(
+                core.State(**{k: ckpt.as_numpy(v) for k, v in data["env_state"].items()}))
         torch.set_rng_state(data["rng"]["torch"])
         self.n_updates = int(data["counters"]["n_updates"])
 

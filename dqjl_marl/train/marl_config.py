@@ -35,9 +35,15 @@ class MarlConfig:
     env_overrides: Any
     """Scenario parameter overrides (``{rho: 0.5}``), for training and the final evaluation."""
     observation: Literal["local", "global"]
-    """Per-agent observation of the PettingZoo env (``local``: decentralized execution)."""
+    """Per-agent observation (``local``: decentralized execution)."""
     reward: Literal["team", "individual"]
     """Per-agent reward of the PettingZoo env (VDN/QMIX train on the team reward either way)."""
+    env_backend: Literal["batched", "pettingzoo"]
+    """``batched``: ``num_envs`` rows of :class:`dqjl_marl.envs.DQJLMultiAgentEnv` stepped as
+    one core batch (the fast path); ``pettingzoo``: one PettingZoo env through TorchRL's
+    ``PettingZooWrapper`` (the reference path)."""
+    num_envs: int
+    """Parallel envs of the batched backend (must be 1 with ``pettingzoo``)."""
     seed: int
     episodes: int
     """Training budget [finished episodes]."""
@@ -91,6 +97,9 @@ class MarlConfig:
 
     def __post_init__(self) -> None:
         need = check_shared_fields(self)
+        need(self.num_envs >= 1, "num_envs", ">= 1")
+        need(self.env_backend == "batched" or self.num_envs == 1, "num_envs",
+             "1 with env_backend: pettingzoo (one PettingZoo env)")
         need(self.train_every >= 1, "train_every", ">= 1")
         need(self.updates_per_train >= 0, "updates_per_train", ">= 0")
         need(self.mixer_embed_dim >= 1, "mixer_embed_dim", ">= 1")

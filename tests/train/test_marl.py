@@ -33,8 +33,15 @@ SCENARIO = {
 }
 
 
+PZ = ["env_backend=pettingzoo", "num_envs=1"]  # the PettingZooWrapper path
+
+
 def _cfg(learner: str, **kw) -> MarlConfig:
     return load_config(f"marl_{learner}", {"progress": False, **kw})
+
+
+def _pz_cfg(learner: str, **kw) -> MarlConfig:
+    return _cfg(learner, env_backend="pettingzoo", num_envs=1, **kw)
 
 
 @pytest.fixture(scope="module")
@@ -73,6 +80,26 @@ def test_smoke_every_learner_through_the_cli(runs, learner):
     assert summary["complete"] and summary["learner"] == learner and summary["updates"] > 0
 
 
+@pytest.mark.parametrize("learner", LEARNERS)
+def test_smoke_every_learner_on_the_pettingzoo_path(tmp_path, learner):
+    run = tmp_path / "run"
+    res = train_cli(["--config", f"marl_{learner}", "--run-dir", str(run), *TINY_MARL, *PZ,
+                     "episodes=2", "eval_episodes=2"])
+    assert res.exit_code == 0, res.output
+    assert marl.load_run_config(run).env_backend == "pettingzoo"
+    summary = json.loads((run / "summary.json").read_text())
+    assert summary["complete"] and summary["episodes"] == 2 and summary["updates"] > 0
+
+
+def test_batched_path_steps_all_rows_and_logs_every_episode(runs):
+    cfg = marl.load_run_config(runs["iql"])
+    assert cfg.env_backend == "batched" and cfg.num_envs > 1
+    summary = json.loads((runs["iql"] / "summary.json").read_text())
+    assert summary["env_steps"] % cfg.num_envs == 0  # every step advances all rows
+    eps = [r for r in metric_rows(runs["iql"]) if r[0] == "episode"]
+    assert len(eps) == summary["episodes"] >= 3
+
+
 @pytest.mark.parametrize("learner", ["qmix", "mappo"])
 def test_global_observations_train(tmp_path, learner):
     run = tmp_path / "run"
@@ -87,7 +114,7 @@ def test_global_observations_train(tmp_path, learner):
 def test_wrapped_env_check_env_specs(observation):
     from torchrl.envs.utils import check_env_specs
 
-    cfg = _cfg("iql", observation=observation)
+    cfg = _pz_cfg("iql", observation=observation)
     env = marl.make_env(cfg, core.make_params("paper"))
     env.set_seed(0)
     check_env_specs(env, seed=0)
@@ -98,7 +125,7 @@ def test_wrapped_env_check_env_specs(observation):
 
 
 def test_wrapped_env_survives_departures_and_resets_only_at_episode_end():
-    cfg = _cfg("iql")
+    cfg = _pz_cfg("iql")
     env = marl.make_env(cfg, core.make_params("paper"))
     env.set_seed(3)
 
@@ -132,7 +159,7 @@ def test_wrapped_env_survives_departures_and_resets_only_at_episode_end():
 
 
 def test_departure_masks_the_agent_and_ends_its_bootstrap():
-    cfg = _cfg("iql")
+    cfg = _pz_cfg("iql")
     env = marl.make_env(cfg, core.make_params("paper"))
     td = env.reset(seed=0, options={"scenario": SCENARIO})
     assert td["vehicle", "mask"][:5].all() and not td["vehicle", "mask"][5:].any()
@@ -153,9 +180,12 @@ def test_departure_masks_the_agent_and_ends_its_bootstrap():
     assert not nxt["vehicle", "done"][nxt["vehicle", "mask"]].any()
 
 
-@pytest.mark.parametrize("learner", ["iql", "mappo"])
-def test_resume_after_ctrl_c_gives_identical_metrics(tmp_path, monkeypatch, learner):
-    args = ["--config", f"marl_{learner}", *TINY_MARL, "episodes=6", "eval_episodes=3"]
+@pytest.mark.parametrize(("learner", "backend"),
+                         [("iql", "batched"), ("mappo", "batched"), ("iql", "pettingzoo")])
+def test_resume_after_ctrl_c_gives_identical_metrics(tmp_path, monkeypatch, learner, backend):
+    # batched: 8 rows, so the Ctrl-C checkpoint falls mid-episode for most rows
+    size = PZ if backend == "pettingzoo" else ["num_envs=8"]
+    args = ["--config", f"marl_{learner}", *TINY_MARL, *size, "episodes=12", "eval_episodes=3"]
     full = tmp_path / "full"
     res = train_cli([*args, "--run-dir", str(full)])
     assert res.exit_code == 0, res.output
@@ -165,7 +195,7 @@ def test_resume_after_ctrl_c_gives_identical_metrics(tmp_path, monkeypatch, lear
 
     def interrupting(self):
         orig(self)
-        if self.episodes_done >= 3 and not getattr(self, "_sent", False):
+        if self.episodes_done >= 4 and not getattr(self, "_sent", False):
             self._sent = True
             signal.raise_signal(signal.SIGINT)
 
@@ -200,7 +230,7 @@ def _env_episode(learner: str, net: torch.nn.Module, seed: int):
     """The greedy trained actor acting in the PettingZoo env: per-step instructions, metrics."""
     from torchrl.envs.utils import ExplorationType, set_exploration_type
 
-    cfg = _cfg(learner)
+    cfg = _pz_cfg(learner)
     params = core.make_params("paper")
     env = marl.make_env(cfg, params)
     models = marl.build_models(cfg, params, env.full_action_spec["vehicle", "action"], net=net)
@@ -278,37 +308,44 @@ def test_env_overrides_reach_the_env_and_the_evaluation(tmp_path):
     assert res.exit_code == 2 and "no_such_param" in res.output
 
 
-@pytest.mark.parametrize("learner", ["qmix", "ippo"])
-def test_exploration_never_picks_a_masked_action(tmp_path, learner):
-    tr = marl.MarlTrainer(_cfg(learner, eps_start=1.0, eps_end=1.0), run_dir=tmp_path / "r")
+@pytest.mark.parametrize(("learner", "backend"),
+                         [("qmix", "pettingzoo"), ("ippo", "pettingzoo"), ("qmix", "batched"),
+                          ("ippo", "batched")])
+def test_exploration_never_picks_a_masked_action(tmp_path, learner, backend):
+    cfg = _cfg(learner, eps_start=1.0, eps_end=1.0, env_backend=backend,
+               num_envs=1 if backend == "pettingzoo" else 4)
+    tr = marl.MarlTrainer(cfg, run_dir=tmp_path / "r")
     invalid = 0
-    for _ in range(150):
+    for _ in range(150 if backend == "pettingzoo" else 60):
         trans = tr._env_step()
         acting = trans["vehicle", "mask"]
         yielded = trans["vehicle", "action"] == 1
-        invalid += int((yielded & acting & ~trans["vehicle", "action_mask"][:, 1]).sum())
+        invalid += int((yielded & acting & ~trans["vehicle", "action_mask"][..., 1]).sum())
     assert invalid == 0
     assert tr.episodes_done >= 1  # crossed an episode end (a seeded reset) on the way
 
 
-def test_truncation_keeps_the_bootstrap_of_the_acting_agents(tmp_path):
+@pytest.mark.parametrize("backend", ["pettingzoo", "batched"])
+def test_truncation_keeps_the_bootstrap_of_the_acting_agents(tmp_path, backend):
     # max_steps = 3: every episode is truncated at t = 3 with its vehicles still on the road
+    B = 1 if backend == "pettingzoo" else 3
     tr = marl.MarlTrainer(_cfg("iql", env_overrides={"max_steps": 3}, eps_start=0.0,
-                               eps_end=0.0), run_dir=tmp_path / "r")
+                               eps_end=0.0, env_backend=backend, num_envs=B),
+                          run_dir=tmp_path / "r")
     trans = [tr._env_step() for _ in range(3)]
     last = trans[-1]
-    assert bool(last["next", "done"]) and tr.episodes_done == 1
-    assert not bool(last["next", "terminated"])
+    assert bool(last["next", "done"].all()) and tr.episodes_done == B
+    assert not bool(last["next", "terminated"].any())
     acting = last["vehicle", "mask"]
     # the stored next-step mask keeps the acting agents (the wrapper's own is empty here), so
     # the target bootstraps from their final observation
     assert acting.any() and torch.equal(last["next", "vehicle", "mask"], acting)
-    batch = torch.stack(trans)
+    batch = torch.stack(trans).reshape(-1)
     tr.loss(batch)  # the loss runs on these transitions
 
 
 def test_ppo_actor_starts_mostly_continuing():
-    cfg = _cfg("mappo")
+    cfg = _pz_cfg("mappo")
     params = core.make_params("paper")
     env = marl.make_env(cfg, params)
     models = marl.build_models(cfg, params, env.full_action_spec["vehicle", "action"])

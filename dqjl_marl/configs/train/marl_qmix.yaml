@@ -9,6 +9,8 @@ scenario: paper               # scenario preset (paper, realistic, ...) or a pre
 env_overrides: {}             # scenario parameter overrides, e.g. {rho: 0.5} (training and final eval)
 observation: local            # local (20 features, decentralized execution) | global (7K: full matrix + slot one-hot)
 reward: team                  # team (every agent gets the model's reward) | individual (own lane-0 / collision part)
+env_backend: batched         # batched: num_envs rows of DQJLMultiAgentEnv in one core step (fast) | pettingzoo: PettingZooWrapper over dqjl_v0 (reference; num_envs 1)
+num_envs: 64                  # parallel envs of the batched backend; every batched step adds num_envs transitions, gradient rounds keep train_every env steps apart
 seed: 0                       # seeds episode keys, exploration, network init and replay sampling
 episodes: 1000                # budget: stop after this many finished episodes
 gamma: 0.99                   # discount
@@ -29,7 +31,7 @@ loss: l2                      # TD loss: l2 or smooth_l1
 double_dqn: true              # IQL only: Double DQN target
 mixer_embed_dim: 32           # QMIX only: mixing network embedding
 # PPO (mappo, ippo): ignored here
-episodes_per_batch: 8         # whole episodes per PPO batch
+episodes_per_batch: 8         # PPO batch: whole episodes (pettingzoo), or finished episodes over all rows (batched: rows run on across batches, GAE bootstraps at the cut)
 ppo_epochs: 4                 # passes over each batch
 minibatch_size: 256           # env steps per minibatch
 clip_epsilon: 0.2             # PPO ratio clip
