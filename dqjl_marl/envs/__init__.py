@@ -11,7 +11,11 @@ not the env module itself, pettingzoo or matplotlib)::
 or, without the import, ``gym.make("dqjl_marl.envs:dqjl/Central-v0")``. The PettingZoo env is
 the module :mod:`dqjl_marl.envs.parallel`, also reachable as ``dqjl_marl.envs.dqjl_v0``
 (PettingZoo's naming): ``dqjl_v0.parallel_env()``, ``dqjl_v0.env()``, ``dqjl_v0.raw_env()``.
-``CentralEnv`` and ``DQJLParallelEnv`` are imported on first access.
+``gymnasium.make_vec("dqjl/Central-v0", num_envs=N, vectorization_mode="vector_entry_point")``
+gives :class:`~dqjl_marl.envs.vector.CentralVectorEnv` (N envs in one core batch). The batched
+multi-agent TorchRL env is ``DQJLMultiAgentEnv`` (:mod:`dqjl_marl.envs.torchrl_marl`, imports
+torch). ``CentralEnv``, ``CentralVectorEnv``, ``DQJLParallelEnv`` and ``DQJLMultiAgentEnv`` are
+imported on first access.
 """
 
 from __future__ import annotations
@@ -27,16 +31,28 @@ if CENTRAL_ID not in registry:
     register(
         id=CENTRAL_ID,
         entry_point="dqjl_marl.envs.central:CentralEnv",
+        # gymnasium.make_vec(CENTRAL_ID, num_envs=N, vectorization_mode="vector_entry_point"):
+        # N envs stepped as one core batch (dqjl_marl.envs.vector)
+        vector_entry_point="dqjl_marl.envs.vector:CentralVectorEnv",
         max_episode_steps=None,  # the env truncates at T_max itself
     )
 
 _LAZY = {
     "CentralEnv": ("dqjl_marl.envs.central", "CentralEnv"),
     "DQJLParallelEnv": ("dqjl_marl.envs.parallel", "DQJLParallelEnv"),
+    "DQJLMultiAgentEnv": ("dqjl_marl.envs.torchrl_marl", "DQJLMultiAgentEnv"),
+    "CentralVectorEnv": ("dqjl_marl.envs.vector", "CentralVectorEnv"),
     "dqjl_v0": ("dqjl_marl.envs.parallel", None),
 }
 
-__all__ = ["CENTRAL_ID", "CentralEnv", "DQJLParallelEnv", "dqjl_v0"]
+__all__ = [
+    "CENTRAL_ID",
+    "CentralEnv",
+    "CentralVectorEnv",
+    "DQJLMultiAgentEnv",
+    "DQJLParallelEnv",
+    "dqjl_v0",
+]
 
 
 def __getattr__(name: str) -> Any:
