@@ -115,6 +115,11 @@ class EvalSpec:
     def __post_init__(self) -> None:
         need = field_checker(self)
         need("siren" in self.policies, "policies", "a list that contains siren (the baseline)")
+        from dqjl_marl.policies import REGISTRY  # light: the rule-based policies
+
+        unknown = [p for p in self.policies if p.partition(":")[0] not in REGISTRY]
+        need(not unknown, "policies",
+             f"registry names with options ({', '.join(sorted(REGISTRY))}); unknown: {unknown}")
         need(self.scenarios_per_cell is None or self.scenarios_per_cell >= 1,
              "scenarios_per_cell", "null or >= 1")
         need(self.shard_size >= 1, "shard_size", ">= 1")
@@ -502,10 +507,12 @@ def run_reproduce(
         command: the command line recorded in the report.
     """
     from dqjl_marl.experiments.executor import make_executor
+    from dqjl_marl.folder_lock import lock_folder
 
     prof = profile if isinstance(profile, Profile) else load_profile(profile)
     out = Path(out) if out else Path("runs") / f"reproduce-{prof.name}"
-    out.mkdir(parents=True, exist_ok=True)
+    # One writer per folder: a second `dqjl reproduce` on it stops here (held until return).
+    lock = lock_folder(out, "reproduce folder")  # noqa: F841 - released with the frame
     wanted = list(STAGES) if stages is None else list(stages)
     bad = [s for s in wanted if s not in STAGES]
     if bad:

@@ -319,6 +319,7 @@ def run_study(
             (a task past ``timeout_s`` is cancelled). Same rows either way (SUMO is seeded per
             episode); the ``faults`` hook applies to the process pool only.
     """
+    from dqjl_marl.folder_lock import lock_folder
     from dqjl_marl.suites import load_suite
     from dqjl_marl.sumo.network import NetSpec, build_network
     from dqjl_marl.sumo.systems import RL_SYSTEMS, SYSTEMS
@@ -342,7 +343,8 @@ def run_study(
     if any(not 0 <= i < n_items for i in indices):
         raise ValueError(f"scenario indices must lie in [0, {n_items}) for suite {suite.name}")
     out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
+    # One writer per folder: a second study on it stops here (held until this returns).
+    lock = lock_folder(out, "study folder")  # noqa: F841 - released with the frame
     _check_study_file(out, spec)
     build_network(NetSpec(params.road_length))  # once, before the workers race for it
 

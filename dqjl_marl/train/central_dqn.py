@@ -479,16 +479,22 @@ class CentralDQNTrainer:
         }
 
     def save_checkpoint(self) -> None:
-        """Write ``last`` (and ``best`` when the recent training score improved)."""
+        """Write ``last`` (and ``best`` when the recent training score improved).
+
+        ``best`` is written first: ``last`` records the improved ``best_score``, so a kill
+        between the two files must not leave a ``last`` whose better model ``best`` lacks (a
+        resume from the older ``last`` writes the same ``best`` again)."""
         offset = self.log.flush()
-        last = self.ckpt_dir / "last.pt"
+        last, best = self.ckpt_dir / "last.pt", self.ckpt_dir / "best.pt"
         score = float(np.mean(self.recent)) if self.recent else -math.inf
         improved = score > self.best_score
         if improved:
             self.best_score = score
-        ckpt.save(last, self._payload(offset), self.CHECKPOINT_FORMAT)
-        if improved or not (self.ckpt_dir / "best.pt").exists():
-            ckpt.copy(last, self.ckpt_dir / "best.pt")
+        if improved or not best.exists():
+            ckpt.save(best, self._payload(offset), self.CHECKPOINT_FORMAT)
+            ckpt.copy(best, last)
+        else:
+            ckpt.save(last, self._payload(offset), self.CHECKPOINT_FORMAT)
 
     def _restore(self, data: dict[str, Any]) -> int:
         """Load a checkpoint; returns the ``metrics.csv`` byte offset it was written at.
