@@ -9,10 +9,8 @@ are left alone.
 
 from __future__ import annotations
 
-import contextlib
 import json
 import math
-import os
 import platform
 import sys
 import time
@@ -235,14 +233,10 @@ def _json_value(v: Any) -> Any:
 
 
 def _write_text(path: Path, text: str) -> None:
-    """Write ``text`` to ``path`` atomically (temporary file in the same folder, then rename)."""
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    try:
-        tmp.write_text(text)
-        os.replace(tmp, path)
-    finally:
-        with contextlib.suppress(FileNotFoundError):
-            tmp.unlink()
+    """Write ``text`` to ``path`` atomically (:func:`dqjl_marl.runs.write_atomic`)."""
+    from dqjl_marl.runs import write_atomic
+
+    write_atomic(path, text, mkdir=False)
 
 
 def _fmt(v: Any, unit: str = "", digits: int = 2) -> str:

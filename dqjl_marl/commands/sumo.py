@@ -6,7 +6,6 @@ Prints the SUMO metrics beside the core's (MDP) metrics of the same scenario and
 
 from __future__ import annotations
 
-import json
 import math
 from pathlib import Path
 
@@ -57,10 +56,9 @@ def sumo(
     record = {"system": system, "policy": policy, "preset": preset, "n": n, "v_b": v_b,
               "seed": seed, "sumo": res.metrics, "mdp": mdp, "info": res.info,
               "t_star": res.instructed_at[state.real[0]].tolist(), "wall_s": res.wall_s}
-    out.mkdir(parents=True, exist_ok=True)
-    tmp = out / ".sumo_episode.json.tmp"
-    tmp.write_text(json.dumps(record, indent=2, default=lambda o: None) + "\n")
-    tmp.replace(out / "sumo_episode.json")
+    from dqjl_marl.runs import write_json
+
+    write_json(out / "sumo_episode.json", record)
     for k in ("emv_passing_time", "clear_time", "collided", "n_instructed"):
         s, c = res.metrics[k], mdp.get(k, math.nan)
         typer.echo(f"{k:18s} SUMO {float(s):8.3f}   MDP {float(c):8.3f}")

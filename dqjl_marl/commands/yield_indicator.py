@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import json
-import os
 from pathlib import Path
 
 import typer
@@ -37,10 +36,9 @@ def yield_indicator_command(
         if out is None:
             typer.echo(text)
         else:
-            out.parent.mkdir(parents=True, exist_ok=True)
-            tmp = out.with_name(f".{out.name}.tmp")
-            tmp.write_text(text + "\n")
-            os.replace(tmp, out)
+            from dqjl_marl.runs import write_atomic
+
+            write_atomic(out, text + "\n")
             m = result["metrics"]
             typer.echo(
                 f"T* = {result['T_star']} -> {out}  (clear time {m['clear_time']} s, "

@@ -23,7 +23,14 @@ from dqjl_marl.core.dynamics import (
     rollout_emv,
     step,
 )
-from dqjl_marl.core.metrics import METRICS, episode_metrics, mean_ci, paired_reduction
+from dqjl_marl.core.metrics import (
+    METRICS,
+    MeanCI,
+    episode_metrics,
+    format_mean_ci,
+    mean_ci,
+    paired_reduction,
+)
 from dqjl_marl.core.params import PRESETS, Params, load_params, load_preset, make_params
 from dqjl_marl.core.rng import keys_from_generator, keys_from_seeds
 from dqjl_marl.core.scenario import (
@@ -40,6 +47,7 @@ from dqjl_marl.core.state import State, concat, replace_rows, take, where
 __all__ = [
     "METRICS",
     "PRESETS",
+    "MeanCI",
     "Params",
     "ScenarioError",
     "State",
@@ -48,6 +56,7 @@ __all__ = [
     "concat",
     "episode_metrics",
     "exact",
+    "format_mean_ci",
     "keys_from_generator",
     "keys_from_seeds",
     "limit_yields",

@@ -21,6 +21,7 @@ percentage reduction of EMV passing time against a baseline (the headline compar
 from __future__ import annotations
 
 import math
+from typing import NamedTuple
 
 import numpy as np
 
@@ -99,16 +100,47 @@ def _t975(df: int) -> float:
     return z + g1 / df + g2 / df**2 + g3 / df**3 + g4 / df**4
 
 
-def mean_ci(values: np.ndarray) -> tuple[float, float, int]:
+class MeanCI(NamedTuple):
+    """The one statistics record: mean, 95% CI half-width (NaN if undefined) and count.
+
+    A tuple, so ``mean, ci, n = mean_ci(x)`` works; :meth:`as_dict` gives the JSON form the
+    result files use (``ci_key``: ``ci95`` in run and SUMO files, ``ci`` in evaluation
+    summaries, kept so that files already on disk stay readable).
+    """
+
+    mean: float
+    ci: float
+    n: int
+
+    def as_dict(self, ci_key: str = "ci95") -> dict[str, float | int]:
+        return {"mean": self.mean, ci_key: self.ci, "n": self.n}
+
+
+def mean_ci(values: np.ndarray) -> MeanCI:
     """Mean, 95% CI half-width (Student t) and count of the finite values."""
     a = np.asarray(values, dtype=np.float64)
     a = a[np.isfinite(a)]
     n = a.size
     if n == 0:
-        return math.nan, math.nan, 0
+        return MeanCI(math.nan, math.nan, 0)
     if n == 1:
-        return float(a[0]), math.nan, 1
-    return float(a.mean()), float(_t975(n - 1) * a.std(ddof=1) / math.sqrt(n)), n
+        return MeanCI(float(a[0]), math.nan, 1)
+    return MeanCI(float(a.mean()), float(_t975(n - 1) * a.std(ddof=1) / math.sqrt(n)), n)
+
+
+def format_mean_ci(mean: float | None, ci: float | None = None, digits: int = 2,
+                   scale: float = 1.0, missing: str = "-", n: int | None = None) -> str:
+    """The one mean-and-CI formatter: ``"12.34 ± 0.56"`` (``scale`` first, e.g. 100 for %).
+
+    ``missing`` when the mean is None or not finite; the ``± ci`` part only when the CI is
+    finite; ``" (n=N)"`` appended when ``n`` is given.
+    """
+    if mean is None or not math.isfinite(mean):
+        return missing
+    text = f"{mean * scale:.{digits}f}"
+    if ci is not None and math.isfinite(ci):
+        text += f" ± {ci * scale:.{digits}f}"
+    return text if n is None else f"{text} (n={n})"
 
 
 def paired_reduction(baseline: np.ndarray, candidate: np.ndarray) -> tuple[float, float, int]:

@@ -15,7 +15,6 @@ display or ``plt.show()`` is involved; only :class:`HumanViewer` uses pyplot.
 
 from __future__ import annotations
 
-import contextlib
 import functools
 import os
 from collections.abc import Mapping, Sequence
@@ -26,6 +25,7 @@ import numpy as np
 
 from dqjl_marl.core.params import Params
 from dqjl_marl.core.state import State
+from dqjl_marl.runs import write_atomic
 
 if TYPE_CHECKING:  # pragma: no cover
     from matplotlib.axes import Axes
@@ -497,13 +497,5 @@ def save_figure(fig: Figure, path: str | Path, dpi: int = 110) -> Path:
     Returns:
         The path written. A failure leaves any earlier file at ``path`` untouched.
     """
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    try:
-        fig.savefig(tmp, dpi=dpi, format="png", pil_kwargs={"optimize": True})
-        os.replace(tmp, path)
-    finally:
-        with contextlib.suppress(FileNotFoundError):
-            tmp.unlink()
-    return path
+    return write_atomic(path, lambda tmp: fig.savefig(tmp, dpi=dpi, format="png",
+                                                      pil_kwargs={"optimize": True}))

@@ -37,8 +37,10 @@ import numpy as np
 
 from dqjl_marl.config import ConfigError
 from dqjl_marl.core import METRICS, make_params, mean_ci, paired_reduction
+from dqjl_marl.core.metrics import format_mean_ci
 from dqjl_marl.experiments.executor import Executor, ProcessExecutor, make_executor
 from dqjl_marl.folder_lock import lock_folder
+from dqjl_marl.runs import write_atomic
 from dqjl_marl.suites import Suite, load_suite
 
 ID_COLUMNS = ("index", "cell", "seed", "cell_n", "cell_spacing", "cell_v_b", "policy")
@@ -144,12 +146,7 @@ def run_shard(
 
 # Files --------------------------------------------------------------------------------------
 def _atomic_write(path: Path, text: str) -> None:
-    tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
-    with open(tmp, "w", encoding="utf-8") as fh:
-        fh.write(text)
-        fh.flush()
-        os.fsync(fh.fileno())
-    os.replace(tmp, path)
+    write_atomic(path, text, fsync=True, mkdir=False)
 
 
 def _format(v: Any) -> str:
@@ -447,12 +444,7 @@ def summarize(rows, suite: Suite, base, meta) -> dict[str, Any]:
 
 
 def _fmt(s: dict[str, float], digits: int = 2, scale: float = 1.0) -> str:
-    mean, ci = s["mean"] * scale, s["ci"] * scale
-    if not math.isfinite(mean):
-        return "-"
-    if not math.isfinite(ci):
-        return f"{mean:.{digits}f}"
-    return f"{mean:.{digits}f} ± {ci:.{digits}f}"
+    return format_mean_ci(s["mean"], s["ci"], digits, scale)
 
 
 TABLE_HEADER = (

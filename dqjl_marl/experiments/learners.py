@@ -46,7 +46,6 @@ import inspect
 import io
 import json
 import math
-import os
 import warnings
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
@@ -59,6 +58,8 @@ import yaml
 
 from dqjl_marl.config import ConfigError
 from dqjl_marl.core import mean_ci, paired_reduction
+from dqjl_marl.core.metrics import format_mean_ci
+from dqjl_marl.runs import write_atomic
 
 REFERENCES = ("siren", "none")
 CURVE_METRICS = ("return", "clear_time", "collided")
@@ -79,10 +80,7 @@ ENV_NAME = "dqjl"
 
 # Files --------------------------------------------------------------------------------------
 def _atomic_write(path: Path, text: str) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
-    tmp.write_text(text, encoding="utf-8")
-    os.replace(tmp, path)
+    write_atomic(path, text)
 
 
 def _json_default(o: Any) -> Any:
@@ -444,10 +442,7 @@ def final_table(records: Sequence[EvalRecord]) -> list[dict[str, Any]]:
 
 
 def _fmt(m: float, ci: float, d: int, scale: float = 1.0) -> str:
-    if m is None or not math.isfinite(m):
-        return "n/a"
-    s = f"{m * scale:.{d}f}"
-    return s if ci is None or not math.isfinite(ci) else f"{s} ± {ci * scale:.{d}f}"
+    return format_mean_ci(m, ci, d, scale, missing="n/a")
 
 
 TABLE_COLUMNS = (("emv_passing_time", 2, 1.0), ("clear_time", 2, 1.0),

@@ -42,6 +42,7 @@ import yaml
 
 from dqjl_marl.config import ConfigError, config_dir, field_checker, from_mapping, read_yaml
 from dqjl_marl.config import to_dict as _to_dict
+from dqjl_marl.runs import write_atomic
 
 STAGES = ("train", "evaluate", "sumo", "report")
 BEST_TRAINED = "best_trained"
@@ -213,10 +214,7 @@ def _hash(obj: Any) -> str:
 
 
 def _atomic_write(path: Path, text: str) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
-    tmp.write_text(text, encoding="utf-8")
-    os.replace(tmp, path)
+    write_atomic(path, text)
 
 
 def read_marker(out: Path, stage: str) -> dict[str, Any] | None:

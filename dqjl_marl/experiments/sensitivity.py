@@ -39,7 +39,8 @@ from typing import Any
 
 import numpy as np
 
-from dqjl_marl.core.metrics import mean_ci, paired_reduction
+from dqjl_marl.core.metrics import format_mean_ci, mean_ci, paired_reduction
+from dqjl_marl.runs import write_atomic
 
 #: The paper's reference cell and its reported reduction (docs/model.md §11).
 REFERENCE = {"v_b": 5.0, "spacing": 12.5, "paper_reduction_pct": 14.89}
@@ -277,12 +278,7 @@ class _Appender:
 
 
 def _atomic_write(path: Path, text: str | bytes) -> None:
-    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
-    if isinstance(text, bytes):
-        tmp.write_bytes(text)
-    else:
-        tmp.write_text(text)
-    os.replace(tmp, path)
+    write_atomic(path, text, mkdir=False)
 
 
 # --------------------------------------------------------------------------------------------
@@ -744,9 +740,7 @@ def _fmt(mci: Any) -> str:
     if mci is None:
         return "-"
     m, h, n = (mci["mean"], mci["ci95"], mci["n"]) if isinstance(mci, dict) else mci
-    if not np.isfinite(m):
-        return "-"
-    return f"{m:.2f} ± {h:.2f} (n={n})" if np.isfinite(h) else f"{m:.2f} (n={n})"
+    return format_mean_ci(m, h, 2, n=n)
 
 
 def _markdown(s: dict[str, Any]) -> str:
@@ -831,10 +825,8 @@ def plot_sensitivity(per_cell: dict[str, dict[str, Any]], path: Path) -> None:
     axes[0][0].set_ylabel("EMV passing time [s]")
     axes[0][-1].legend(title="v_b", fontsize=7, title_fontsize=7)
     fig.tight_layout()
-    tmp = path.with_name(f".{path.name}.tmp.png")
-    fig.savefig(tmp, dpi=120)
+    write_atomic(path, lambda tmp: fig.savefig(tmp, dpi=120), mkdir=False)
     plt.close(fig)
-    os.replace(tmp, path)
 
 
 def plot_heatmap(reductions: dict[str, dict[str, Any]], path: Path) -> None:
@@ -872,7 +864,5 @@ def plot_heatmap(reductions: dict[str, dict[str, Any]], path: Path) -> None:
         ax.set_title(f"{s}: reduction vs siren [%]", fontsize=9)
         fig.colorbar(im, ax=ax, shrink=0.8)
     fig.tight_layout()
-    tmp = path.with_name(f".{path.name}.tmp.png")
-    fig.savefig(tmp, dpi=120)
+    write_atomic(path, lambda tmp: fig.savefig(tmp, dpi=120), mkdir=False)
     plt.close(fig)
-    os.replace(tmp, path)

@@ -96,9 +96,7 @@ def _ci(values: list[float]) -> tuple[float, float]:
 
 
 def _fmt(m: float, ci: float, d: int = 1) -> str:
-    if m is None or math.isnan(m):
-        return "n/a"
-    return f"{m:.{d}f}" + ("" if ci is None or math.isnan(ci) else f" ± {ci:.{d}f}")
+    return core.format_mean_ci(m, ci, d, missing="n/a")
 
 
 def summarize_comparison(out: Path, recipe: str, variants: list[str], seeds: list[int],

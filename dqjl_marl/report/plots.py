@@ -8,12 +8,13 @@ figure is written atomically as a small PNG.
 from __future__ import annotations
 
 import math
-import os
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
 import numpy as np
+
+from dqjl_marl.runs import write_atomic
 
 METRIC_LABELS = {
     "emv_passing_time": "EMV passing time [s]",
@@ -26,12 +27,7 @@ METRIC_LABELS = {
 
 
 def _save(fig, path: str | Path, dpi: int = 90) -> Path:
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.stem}.tmp{os.getpid()}.png")
-    fig.savefig(tmp, dpi=dpi)
-    os.replace(tmp, path)
-    return path
+    return write_atomic(path, lambda tmp: fig.savefig(tmp, dpi=dpi))
 
 
 def _grid(cells: Sequence[Mapping[str, Any]], metric: str):

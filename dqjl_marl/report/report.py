@@ -21,6 +21,9 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from dqjl_marl.core.metrics import format_mean_ci
+from dqjl_marl.runs import write_atomic
+
 PAPER_REDUCTION_PCT = 14.89
 REF_SPACING, REF_VB = 12.5, 5.0
 
@@ -47,11 +50,7 @@ def _load(path: Path) -> Any:
 
 
 def _fmt(mean: float | None, ci: float | None = None, d: int = 1) -> str:
-    if mean is None or not math.isfinite(mean):
-        return "-"
-    if ci is None or not math.isfinite(ci):
-        return f"{mean:.{d}f}"
-    return f"{mean:.{d}f} ± {ci:.{d}f}"
+    return format_mean_ci(mean, ci, d)
 
 
 def _table_lines(md: str) -> list[str]:
@@ -271,9 +270,7 @@ def _mdp_vs_sumo_figure(csv_path: Path, path: Path) -> bool:
     ax.set_ylabel("SUMO EMV passing time [s]")
     ax.legend(fontsize=7)
     ax.grid(alpha=0.3)
-    tmp = path.with_name(f".{path.stem}.tmp{os.getpid()}.png")
-    fig.savefig(tmp)
-    os.replace(tmp, path)
+    write_atomic(path, fig.savefig)
     return True
 
 
@@ -488,16 +485,11 @@ def _small_png(src: Path, dst: Path, max_px: int = 900, colors: int = 64) -> Non
         im = im.convert("RGB")
         im.thumbnail((max_px, max_px))
         im = im.quantize(colors=colors)
-        tmp = dst.with_name(f".{dst.name}.tmp{os.getpid()}.png")
-        im.save(tmp, optimize=True)
-    os.replace(tmp, dst)
+        write_atomic(dst, lambda tmp: im.save(tmp, optimize=True))
 
 
 def _atomic(path: Path, text: str) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
-    tmp.write_text(text, encoding="utf-8")
-    os.replace(tmp, path)
+    write_atomic(path, text)
 
 
 def write_report(out: Path, prof, markers: dict[str, Any], timings: dict[str, float],

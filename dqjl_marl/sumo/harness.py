@@ -46,7 +46,6 @@ import atexit
 import hashlib
 import math
 import os
-import tempfile
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -59,6 +58,7 @@ from dqjl_marl.core import rng
 from dqjl_marl.core.emv import lane0_leader, siren_instructions
 from dqjl_marl.core.params import Params
 from dqjl_marl.core.state import State, sort_order
+from dqjl_marl.runs import write_atomic
 from dqjl_marl.sumo.network import (
     APPROACH,
     EXIT,
@@ -236,11 +236,7 @@ def _write_once(folder: Path, name: str, text: str) -> Path:
     digest = hashlib.sha256(text.encode()).hexdigest()[:12]
     path = folder / f"{name}-{digest}.xml"
     if not path.is_file():
-        folder.mkdir(parents=True, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(dir=folder, prefix=".tmp-")
-        with os.fdopen(fd, "w") as fh:
-            fh.write(text)
-        os.replace(tmp, path)
+        write_atomic(path, text)
     return path
 
 

@@ -49,6 +49,7 @@ from dqjl_marl.runs import write_atomic as write_text_atomic
 from dqjl_marl.train import checkpoint as ckpt
 from dqjl_marl.train.buffer import ReplayBuffer
 from dqjl_marl.train.config import TrainConfig
+from dqjl_marl.train.seeding import seed_everything
 from dqjl_marl.train.updaters import make_updater, masked_values
 from dqjl_marl.train.variants import get_variant
 
@@ -226,12 +227,12 @@ class CentralDQNTrainer:
     def __init__(self, cfg: TrainConfig, run_dir: Path | None = None, resume: bool = False):
         self.cfg = cfg
         torch.set_num_threads(cfg.threads)
-        torch.manual_seed(cfg.seed)
+        seeds = seed_everything(cfg.seed)
         variant = get_variant(cfg.variant)
 
         # env: the batched core, episode keys from a seeded Generator --------------------------
         self.params = scenario_params(cfg.scenario, cfg.env_overrides)
-        self.reset_rng = np.random.default_rng([cfg.seed, 0])
+        self.reset_rng = seeds.generator("reset")
         self.state = self._fresh_states()
 
         # model ---------------------------------------------------------------------------------
@@ -249,7 +250,7 @@ class CentralDQNTrainer:
         )
 
         # collector: epsilon-greedy over valid actions ----------------------------------------
-        self.explore_rng = np.random.default_rng([cfg.seed, 1])
+        self.explore_rng = seeds.generator("explore")
         self._obs: tuple[np.ndarray, np.ndarray] | None = None  # (obs, mask) of self.state
 
         # counters ------------------------------------------------------------------------------

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import math
 from typing import Any
 
 import numpy as np
@@ -58,11 +57,7 @@ def evaluate_model(model: Any, params: Params, suite_name: str, n: int, name: st
 
 
 def _cell(d: dict[str, float], digits: int = 1) -> str:
-    if d["mean"] is None or math.isnan(d["mean"]):
-        return "n/a"
-    ci = d["ci95"]
-    ci_s = "" if ci is None or math.isnan(ci) else f" ± {ci:.{digits}f}"
-    return f"{d['mean']:.{digits}f}{ci_s}"
+    return core.format_mean_ci(d["mean"], d["ci95"], digits, missing="n/a")
 
 
 def format_table(result: dict[str, Any]) -> str:

@@ -2,24 +2,17 @@
 
 from __future__ import annotations
 
-import csv
 from pathlib import Path
 
 import numpy as np
 
+from dqjl_marl import runs
+from dqjl_marl.runs import write_atomic
+
 
 def read_episodes(metrics_csv: Path) -> dict[str, np.ndarray]:
-    """The ``kind=episode`` rows of a run's metrics.csv as arrays."""
-    cols: dict[str, list[float]] = {"episode": [], "return": [], "length": [], "collided": [],
-                                    "clear_time": [], "env_step": []}
-    with Path(metrics_csv).open(newline="") as f:
-        for row in csv.DictReader(f):
-            if row["kind"] != "episode":
-                continue
-            for k in cols:
-                v = row[k]
-                cols[k].append(float(v) if v != "" else float("nan"))
-    return {k: np.asarray(v) for k, v in cols.items()}
+    """The ``kind=episode`` rows of a run's metrics.csv (:func:`dqjl_marl.runs.read_episodes`)."""
+    return runs.read_episodes(metrics_csv)
 
 
 def running_mean(x: np.ndarray, window: int = 100) -> np.ndarray:
@@ -52,7 +45,5 @@ def learning_curve(metrics_csv: Path, out_png: Path, label: str, window: int = 1
     ax.legend(fontsize=8, loc="lower right")
     ax.grid(alpha=0.3)
     fig.tight_layout()
-    tmp = Path(out_png).with_name(f".{Path(out_png).name}.tmp.png")
-    fig.savefig(tmp)
+    write_atomic(out_png, fig.savefig, mkdir=False)
     plt.close(fig)
-    tmp.replace(out_png)

@@ -1,0 +1,39 @@
+"""The one seeding function of the trainers.
+
+:func:`seed_everything` seeds torch's global generator (network initialisation, TorchRL's
+exploration modules) and returns :class:`Seeds`, from which a trainer takes one numpy
+Generator per named stream, ``numpy.random.default_rng([seed, stream])``. Streams are fixed
+numbers, so adding a stream never changes the numbers of another (and the runs written before
+this module existed are reproduced bit for bit).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+#: Stream numbers: episode keys of the centralized trainer's env rows (``reset``), its
+#: epsilon-greedy draws (``explore``), the multi-agent trainer's episode keys (``episode``).
+STREAMS = {"reset": 0, "explore": 1, "episode": 2}
+
+
+@dataclass(frozen=True)
+class Seeds:
+    """The run's seed and its named numpy streams."""
+
+    seed: int
+
+    def generator(self, stream: str) -> np.random.Generator:
+        """A fresh Generator of ``stream`` (one of :data:`STREAMS`)."""
+        if stream not in STREAMS:
+            raise ValueError(f"unknown seed stream {stream!r}; valid: {', '.join(STREAMS)}")
+        return np.random.default_rng([self.seed, STREAMS[stream]])
+
+
+def seed_everything(seed: int) -> Seeds:
+    """Seed torch's global generator with ``seed``; returns the run's :class:`Seeds`."""
+    import torch
+
+    torch.manual_seed(seed)
+    return Seeds(int(seed))
