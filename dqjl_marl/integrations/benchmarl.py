@@ -25,12 +25,16 @@ parts (:func:`load_task_config`, :func:`make_env`, :func:`max_steps` and the spe
 work with TorchRL alone. ``DQJLTask`` and ``DQJLTaskClass`` import BenchMARL on first access
 and raise an ``ImportError`` that says why when it is missing or cannot be imported.
 
-Compatibility (checked 2026-12): every BenchMARL release on PyPI up to 1.5.2 requires
-``torchrl>=0.10,<0.12`` and imports ``torchrl.collectors.SyncDataCollector``, which TorchRL 0.14
-(this project's pin) no longer has; so ``pip install benchmarl`` cannot resolve against
-``constraints.txt``. The task is written against BenchMARL 1.5.2's ``TaskClass`` API (which the
-spec functions mirror from its PettingZoo task class) and is exercised by
-``tests/test_benchmarl.py`` whenever an importable BenchMARL is present.
+Compatibility (checked 2026-12; waiting for an upstream release): BenchMARL 1.5.1 declares
+``torchrl~=0.10``, so pip installs it beside TorchRL 0.14 (this project's pin), but it then fails
+at import: it imports ``torchrl.collectors.SyncDataCollector``, which is gone from TorchRL 0.13
+on. BenchMARL 1.5.2 declares ``torchrl<0.12`` and does not resolve against ``constraints.txt``.
+The task is written against BenchMARL 1.5.2's ``TaskClass`` API (which the spec functions mirror
+from its PettingZoo task class) and is exercised by ``tests/test_benchmarl.py`` whenever an
+importable BenchMARL is present. BenchMARL tasks wrap batched TorchRL envs with agent groups
+(VMAS-style); :class:`dqjl_marl.envs.DQJLMultiAgentEnv` is that shape (``batch_size=[B]``,
+group ``vehicle``, per-agent masks, global ``state``) and is the env to wrap once a release
+supports TorchRL 0.14.
 """
 
 from __future__ import annotations

@@ -9,9 +9,12 @@ sharing across agents (one TorchRL ``MultiAgentMLP(share_params=True)`` for all 
 - ``mappo`` / ``ippo``: ``ClipPPOLoss`` + GAE, masked categorical actor (``MaskedCategorical``),
   critic ``MultiAgentMLP(centralized=True)`` (MAPPO) or ``False`` (IPPO).
 
-The env is TorchRL's ``PettingZooWrapper`` over :class:`dqjl_marl.envs.parallel.DQJLParallelEnv`
-(``categorical_actions``, ``use_mask``, ``done_on_any=False``, ``return_state``), all agents in
-one group ``vehicle``. Padding slots and vehicles that departed are not acting: the wrapper's
+The env (``env_backend``) is :class:`dqjl_marl.envs.torchrl_marl.DQJLMultiAgentEnv` with
+``num_envs`` rows (``batched``, the default: one core step for all rows, finished rows reset on
+their own, episode keys from the trainer's generator) or TorchRL's ``PettingZooWrapper`` over
+:class:`dqjl_marl.envs.parallel.DQJLParallelEnv` (``pettingzoo``: ``categorical_actions``,
+``use_mask``, ``done_on_any=False``, ``return_state``); both have all agents in one group
+``vehicle`` and the same keys. Padding slots and vehicles that departed are not acting: the
 per-agent ``("vehicle", "mask")`` is False for them, and every loss leaves them out (IQL and PPO:
 a masked mean of the per-agent loss; VDN/QMIX: their local Q-values are zeroed before mixing, in
 the online and the target pass, as PyMARL pads absent agents). A departing vehicle's last step has
@@ -19,9 +22,11 @@ the online and the target pass, as PyMARL pads absent agents). A departing vehic
 next-step mask of the value-based learners is "acting now and not terminated", as the wrapper's
 own is empty once the episode is over).
 
-Episodes are seeded from the trainer's own Generator (``reset(seed=...)``), and checkpoints are
-written only between episodes (PPO: between batches of whole episodes), so a checkpoint needs no
-env internals and ``--resume`` gives the same numbers as an uninterrupted run. The run folder is
+Episodes are seeded from the trainer's own Generator (``reset(seed=...)``, or the batched env's
+keys). On the PettingZoo path checkpoints are written only between episodes (PPO: between
+batches of whole episodes), so a checkpoint needs no env internals; on the batched path they
+also hold the rows' core states. Either way ``--resume`` gives the same numbers as an
+uninterrupted run. The run folder is
 the centralized trainer's (:mod:`dqjl_marl.train.central_dqn`): ``config.yaml``, ``metrics.csv``
 (same columns; ``epsilon`` is NaN for PPO), ``checkpoints/{last,best}.pt``,
 ``learning_curve.png``, ``eval.json`` and ``summary.json``.
