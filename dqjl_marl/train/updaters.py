@@ -29,7 +29,10 @@ from dqjl_marl.train.variants import get_variant
 
 
 def make_optimizer(params, lr: float) -> torch.optim.Optimizer:
-    """Adam; the fused CPU kernel saves ~20% of the step where this torch build has it."""
+    """Adam; the fused CPU kernel saves ~20% of the step where this torch build has it (the
+    plain Adam where it lacks the kernel, ``torch._fused_adam_``)."""
+    if getattr(torch, "_fused_adam_", None) is None:
+        return torch.optim.Adam(params, lr=lr)
     try:
         return torch.optim.Adam(params, lr=lr, fused=True)
     except (RuntimeError, TypeError):  # pragma: no cover - older torch
