@@ -54,8 +54,8 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-import yaml
 
+from dqjl_marl import runs as run_files
 from dqjl_marl.config import ConfigError
 from dqjl_marl.core import mean_ci, paired_reduction
 from dqjl_marl.core.metrics import format_mean_ci
@@ -159,30 +159,17 @@ def expand_runs(patterns: Sequence[str | Path]) -> list[Path]:
 
 
 def read_metrics(metrics_csv: Path) -> dict[str, np.ndarray]:
-    """Episode rows of a metrics.csv (``train.plots.read_episodes``) plus ``wall_s`` if logged
-    (NaN where missing)."""
-    from dqjl_marl.train.plots import read_episodes
-
-    ep = read_episodes(metrics_csv)
-    wall: list[float] = []
-    with Path(metrics_csv).open(newline="") as f:
-        reader = csv.DictReader(f)
-        has_wall = "wall_s" in (reader.fieldnames or [])
-        for row in reader:
-            if row["kind"] == "episode":
-                v = row.get("wall_s", "") if has_wall else ""
-                wall.append(float(v) if v not in ("", None) else math.nan)
-    ep["wall_s"] = np.asarray(wall, dtype=float)
-    return ep
+    """Episode rows of a metrics.csv (:func:`dqjl_marl.runs.read_episodes`) plus ``wall_s`` if
+    logged (NaN where missing)."""
+    return run_files.read_episodes(metrics_csv, (*run_files.EPISODE_COLUMNS, "wall_s"))
 
 
 def load_run(path: Path) -> Run:
     """Read one run folder; wall time per row is logged, or estimated (see ``wall_estimated``):
     ``summary.json``'s ``wall_s`` scaled by the fraction of env steps done at that row."""
     path = Path(path)
-    config = yaml.safe_load((path / "config.yaml").read_text()) or {}
-    summary_path = path / "summary.json"
-    summary = json.loads(summary_path.read_text()) if summary_path.is_file() else {}
+    config = run_files.read_run_mapping(path) or {}
+    summary = run_files.read_summary(path) or {}
     ep = read_metrics(path / "metrics.csv")
     estimated = False
     if ep["wall_s"].size and not np.isfinite(ep["wall_s"]).all():

@@ -42,7 +42,7 @@ import yaml
 
 from dqjl_marl.config import ConfigError, config_dir, field_checker, from_mapping, read_yaml
 from dqjl_marl.config import to_dict as _to_dict
-from dqjl_marl.runs import write_atomic
+from dqjl_marl.runs import find_runs, run_identity, write_atomic
 
 STAGES = ("train", "evaluate", "sumo", "report")
 BEST_TRAINED = "best_trained"
@@ -293,10 +293,9 @@ def stage_train(ctx: Context) -> dict[str, Any]:
         run_comparison(c.recipe, list(c.seeds), central, episodes=c.episodes,
                        workers=ctx.workers, variants=list(c.variants), extra=dict(c.overrides),
                        executor=ctx.executor)
-        runs += [str(p.resolve()) for p in sorted(central.glob("*__*__s*"))
-                 if p.is_dir() and ".partial-" not in p.name
-                 and p.name.split("__")[1] in c.variants
-                 and int(p.name.rsplit("__s", 1)[1]) in c.seeds]
+        runs += [str(p.resolve()) for p in find_runs(central) if p.parent == central
+                 and (ident := run_identity(p))["algorithm"] in c.variants
+                 and ident["seed"] in c.seeds]
     learners = ctx.out / "train" / "learners"
     jobs = [(ls.recipe, s, dict(ls.overrides),
              str((learners / f"{Path(ls.recipe).stem}__s{s}").resolve()))
