@@ -37,7 +37,9 @@ def reproduce_command(
     progress: bool = typer.Option(None, "--progress/--no-progress", help=PROGRESS_HELP),
 ) -> None:
     """Reproduce the paper's experiments: every stage is skipped when its outputs exist."""
-    with user_errors():
+    from dqjl_marl.sumo.network import SumoNotAvailable
+
+    with user_errors(SumoNotAvailable):  # the SUMO stage without the `sumo` extra: one line
         from dqjl_marl.experiments.reproduce import load_profile, run_reproduce
 
         prof = load_profile(profile)

@@ -58,8 +58,9 @@ def sensitivity(
     """Run the SUMO sensitivity study of a suite; resumable, fault tolerant."""
     from dqjl_marl.experiments.sensitivity import StudySpec, run_study, summarize
     from dqjl_marl.suites import load_suite
+    from dqjl_marl.sumo.network import SumoNotAvailable
 
-    with user_errors():
+    with user_errors(SumoNotAvailable):  # a missing `sumo` extra: one line naming it
         if summary_only:
             summarize(out)
             typer.echo(f"summary written to {out}")

@@ -468,3 +468,15 @@ def test_version():
 
     res = cli("--version")
     assert res.exit_code == 0 and res.output.strip() == f"dqjl_marl {__version__}"
+
+
+def test_sensitivity_without_sumo_is_one_line_naming_the_extra(monkeypatch, tmp_path):
+    from dqjl_marl.sumo import network
+
+    def missing(*a, **kw):
+        raise network.SumoNotAvailable(f"SUMO is not installed: {network.SUMO_EXTRA}")
+
+    monkeypatch.setattr(network, "build_network", missing)
+    res = cli("sensitivity", "--systems", "siren", "--limit", "1", "--suite", "smoke_grid",
+              "--out", str(tmp_path), "--no-progress")
+    assert res.exit_code == 2 and "dqjl_marl[sumo]" in res.output
