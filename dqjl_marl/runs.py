@@ -28,6 +28,8 @@ import datetime as _dt
 import itertools
 import json
 import os
+import subprocess
+import sys
 import threading
 from collections.abc import Callable
 from pathlib import Path
@@ -193,3 +195,41 @@ def read_episodes(metrics_csv: str | Path,
                 v = row.get(k, "")
                 cols[k].append(float(v) if v not in ("", None) else float("nan"))
     return {k: np.asarray(v) for k, v in cols.items()}
+
+
+# How a folder was made -------------------------------------------------------------------
+def versions() -> dict[str, str]:
+    """Versions of Python and the libraries the results depend on."""
+    from importlib import metadata
+
+    out = {"python": sys.version.split()[0]}
+    for dist in ("dqjl_marl", "numpy", "torch", "torchrl", "tensordict", "gymnasium",
+                 "pettingzoo", "eclipse-sumo", "matplotlib", "ray"):
+        try:
+            out[dist] = metadata.version(dist)
+        except metadata.PackageNotFoundError:
+            continue
+    try:
+        head = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True,
+                              text=True, cwd=Path(__file__).parent, timeout=10)
+        dirty = subprocess.run(["git", "status", "--porcelain"], capture_output=True,
+                               text=True, cwd=Path(__file__).parent, timeout=10)
+        if head.returncode == 0:
+            out["git"] = head.stdout.strip() + (" (modified)" if dirty.stdout.strip() else "")
+    except (OSError, subprocess.SubprocessError):
+        pass
+    return out
+
+
+def machine() -> str:
+    import platform
+
+    cpu = platform.processor() or ""
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                cpu = line.split(":", 1)[1].strip()
+                break
+    except OSError:
+        pass
+    return f"{platform.system()} {platform.machine()}, {os.cpu_count()} CPU(s) {cpu}".strip()

@@ -442,43 +442,6 @@ def stage_sumo(ctx: Context, evaluated: dict[str, Any]) -> dict[str, Any]:
 
 
 # Driver --------------------------------------------------------------------------------------
-def versions() -> dict[str, str]:
-    """Versions of Python and the libraries the results depend on."""
-    from importlib import metadata
-
-    out = {"python": sys.version.split()[0]}
-    for dist in ("dqjl_marl", "numpy", "torch", "torchrl", "tensordict", "gymnasium",
-                 "pettingzoo", "eclipse-sumo", "matplotlib", "ray"):
-        try:
-            out[dist] = metadata.version(dist)
-        except metadata.PackageNotFoundError:
-            continue
-    try:
-        head = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True,
-                              text=True, cwd=Path(__file__).parent, timeout=10)
-        dirty = subprocess.run(["git", "status", "--porcelain"], capture_output=True,
-                               text=True, cwd=Path(__file__).parent, timeout=10)
-        if head.returncode == 0:
-            out["git"] = head.stdout.strip() + (" (modified)" if dirty.stdout.strip() else "")
-    except (OSError, subprocess.SubprocessError):
-        pass
-    return out
-
-
-def machine() -> str:
-    import platform
-
-    cpu = platform.processor() or ""
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                cpu = line.split(":", 1)[1].strip()
-                break
-    except OSError:
-        pass
-    return f"{platform.system()} {platform.machine()}, {os.cpu_count()} CPU(s) {cpu}".strip()
-
-
 def run_reproduce(
     profile: str | Path | Profile,
     out: str | Path | None = None,
@@ -558,14 +521,11 @@ def run_reproduce(
             elif stage == "sumo":
                 result = stage_sumo(Context(prof, out, ex, workers, command, progress, log),
                                     markers["evaluate"]["outputs"])
-            else:
-                from dqjl_marl.report.report import write_report
+            else:  # the same function as `dqjl report OUT`, from the files just written
+                from dqjl_marl.report.build import build_report, write_run_info
 
-                timings = {k: v["wall_s"] for k, v in markers.items()}
-                result = write_report(out, prof, markers, timings, command=command,
-                                      executor=(ex.describe() if ex else executor),
-                                      versions=versions(), machine=machine(),
-                                      docs_copy=docs_copy)
+                write_run_info(out, command, ex.describe() if ex else executor)
+                result = build_report(out, docs_copy=docs_copy)
             marker = {"stage": stage, "inputs_hash": h, "wall_s": time.monotonic() - t0,
                       "finished": _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds"),
                       "outputs": result}

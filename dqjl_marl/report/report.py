@@ -511,17 +511,23 @@ def write_report(out: Path, prof, markers: dict[str, Any], timings: dict[str, fl
     man = manifest(rep, out)
     _atomic(out / "report.json", json.dumps(man, indent=2))
     if docs_copy:
-        dst = Path(docs_copy)
-        (dst / "img").mkdir(parents=True, exist_ok=True)
-        imap: dict[Path, str] = {}
-        for _h, blocks in rep.sections:
-            for kind, val in blocks:
-                if kind == "img":
-                    _small_png(val[1], dst / "img" / f"{val[0]}.png")
-                    imap[val[1]] = f"img/{val[0]}.png"
-        _atomic(dst / "report.md", render_markdown(rep, dst, imap))
-        man["docs_copy"] = str(dst)
+        man["docs_copy"] = copy_for_docs(rep, docs_copy)
     return man
+
+
+def copy_for_docs(rep: Report, docs_copy: str | Path) -> str:
+    """``report.md`` with downscaled, palette-quantized PNGs under ``img/`` (small enough to
+    commit) in ``docs_copy``; returns that folder."""
+    dst = Path(docs_copy)
+    (dst / "img").mkdir(parents=True, exist_ok=True)
+    imap: dict[Path, str] = {}
+    for _h, blocks in rep.sections:
+        for kind, val in blocks:
+            if kind == "img":
+                _small_png(val[1], dst / "img" / f"{val[0]}.png")
+                imap[val[1]] = f"img/{val[0]}.png"
+    _atomic(dst / "report.md", render_markdown(rep, dst, imap))
+    return str(dst)
 
 
 __all__ = ["PAPER_REDUCTION_PCT", "Report", "render_html", "render_markdown", "write_report"]

@@ -64,6 +64,39 @@ def test_tiny_profile_end_to_end(tiny_run: Path):
     assert "marl_iql__s0" in table  # the decentralized learner of the tiny profile
 
 
+def test_dqjl_report_rebuilds_from_files(tiny_run: Path, tmp_path):
+    """`dqjl report` on a finished reproduce folder gives the same report from its files (the
+    reproduce stage calls the same function), and works on the variants folder inside it."""
+    before = json.loads((tiny_run / "report.json").read_text())
+    (tiny_run / "report.md").unlink()
+    (tiny_run / "report.html").unlink()
+    runner = CliRunner()
+    res = runner.invoke(app, ["report", str(tiny_run)])
+    assert res.exit_code == 0, res.output + repr(res.exception)
+    man = json.loads((tiny_run / "report.json").read_text())
+    assert set(man["figures"]) == set(before["figures"])
+    assert man["tables"] == before["tables"]
+    md = (tiny_run / "report.md").read_text()
+    assert "dqjl reproduce --profile tiny" in md and "Versions: python" in md
+    assert (tiny_run / "report.html").read_text().count("data:image/png;base64,") == len(
+        man["figures"])
+
+    variants = tiny_run / "train" / "central"
+    res = runner.invoke(app, ["report", str(variants)])
+    assert res.exit_code == 0, res.output + repr(res.exception)
+    vmd = (variants / "report.md").read_text()
+    assert "## Learning curves" in vmd and "comparison.png" in vmd
+    runs_table = vmd.split("## Runs")[1]
+    for v in ("dqn", "ddqn", "dueling", "d3qn"):
+        assert f"| {v} | 0 |" in runs_table, v
+    vman = json.loads((variants / "report.json").read_text())
+    assert set(vman["figures"]) == {"learning_curves"}
+    assert vman["tables"]["runs_table"]["rows"] == 4
+
+    res = runner.invoke(app, ["report", str(tmp_path)])
+    assert res.exit_code == 2 and "neither" in res.output
+
+
 def test_resume_after_kill_redoes_no_finished_stage(tiny_run: Path, monkeypatch, tmp_path):
     out = tmp_path / "tiny"
     # A fresh run folder that already trained (the fixture's training, copied with its marker).
