@@ -1,0 +1,84 @@
+"""Figures of a SUMO sensitivity study: passing time against spacing per speed and system,
+and the heatmap of the reduction against ``siren`` per cell."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from dqjl_marl.runs import write_atomic
+
+
+def plot_sensitivity(per_cell: dict[str, dict[str, Any]], path: Path) -> None:
+    """EMV passing time against spacing, one line per background speed, one panel per system."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    systems = list(per_cell)
+    if not systems:
+        return
+    fig, axes = plt.subplots(1, len(systems), figsize=(3.6 * len(systems), 3.4), sharey=True,
+                             squeeze=False)
+    speeds = sorted({c["v_b"] for s in systems for c in per_cell[s].values()})
+    cmap = plt.get_cmap("viridis")
+    for ax, s in zip(axes[0], systems, strict=True):
+        for j, vb in enumerate(speeds):
+            cs = sorted((c for c in per_cell[s].values() if c["v_b"] == vb),
+                        key=lambda c: c["spacing"])
+            x = [c["spacing"] for c in cs]
+            y = np.array([c["mean"] for c in cs])
+            e = np.nan_to_num(np.array([c["ci95"] for c in cs]))
+            col = cmap(j / max(len(speeds) - 1, 1))
+            ax.plot(x, y, "o-", ms=3, color=col, label=f"{vb:g} m/s")
+            ax.fill_between(x, y - e, y + e, color=col, alpha=0.15)
+        ax.set_title(s)
+        ax.set_xlabel("spacing [m/veh]")
+        ax.grid(alpha=0.3)
+    axes[0][0].set_ylabel("EMV passing time [s]")
+    axes[0][-1].legend(title="v_b", fontsize=7, title_fontsize=7)
+    fig.tight_layout()
+    write_atomic(path, lambda tmp: fig.savefig(tmp, dpi=120), mkdir=False)
+    plt.close(fig)
+
+
+def plot_heatmap(reductions: dict[str, dict[str, Any]], path: Path) -> None:
+    """Reduction [%] of EMV passing time against siren per (spacing, v_b) cell, with 95% CIs."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    # "none" (nobody yields) dwarfs every other colour scale; show it only when it is alone.
+    systems = [s for s in reductions if s != "none"] or list(reductions)
+    cells = [c for c in reductions[systems[0]].values() if "spacing" in c]
+    sps = sorted({c["spacing"] for c in cells})
+    vbs = sorted({c["v_b"] for c in cells})
+    fig, axes = plt.subplots(1, len(systems), figsize=(4.6 * len(systems), 4.0), squeeze=False)
+    for ax, s in zip(axes[0], systems, strict=True):
+        lim = max([abs(c["reduction_pct"]) for c in reductions[s].values()
+                   if "spacing" in c and np.isfinite(c["reduction_pct"])] or [1.0])
+        grid = np.full((len(vbs), len(sps)), np.nan)
+        ci = np.full_like(grid, np.nan)
+        for c in reductions[s].values():
+            if "spacing" in c:
+                grid[vbs.index(c["v_b"]), sps.index(c["spacing"])] = c["reduction_pct"]
+                ci[vbs.index(c["v_b"]), sps.index(c["spacing"])] = c["ci95"]
+        im = ax.imshow(grid, origin="lower", cmap="RdBu", vmin=-lim, vmax=lim, aspect="auto")
+        for i in range(len(vbs)):
+            for j in range(len(sps)):
+                if np.isfinite(grid[i, j]):
+                    ax.text(j, i, f"{grid[i, j]:.0f}\n±{ci[i, j]:.0f}", ha="center",
+                            va="center", fontsize=6)
+        ax.set_xticks(range(len(sps)), [f"{v:g}" for v in sps], fontsize=7)
+        ax.set_yticks(range(len(vbs)), [f"{v:g}" for v in vbs], fontsize=7)
+        ax.set_xlabel("spacing [m/veh]")
+        ax.set_ylabel("v_b [m/s]")
+        ax.set_title(f"{s}: reduction vs siren [%]", fontsize=9)
+        fig.colorbar(im, ax=ax, shrink=0.8)
+    fig.tight_layout()
+    write_atomic(path, lambda tmp: fig.savefig(tmp, dpi=120), mkdir=False)
+    plt.close(fig)
