@@ -46,243 +46,62 @@ import inspect
 import io
 import json
 import math
-import warnings
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, field
-from glob import glob
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from dqjl_marl import runs as run_files
 from dqjl_marl.config import ConfigError
 from dqjl_marl.core import mean_ci, paired_reduction
 from dqjl_marl.core.metrics import format_mean_ci
-from dqjl_marl.runs import write_atomic
 
-REFERENCES = ("siren", "none")
-CURVE_METRICS = ("return", "clear_time", "collided")
-# (key in evaluate's episodes, marl-eval metric name, label, higher is better)
-EVAL_METRICS: tuple[tuple[str, str, str, bool], ...] = (
-    ("emv_passing_time", "emv_passing_time", "EMV passing time [s]", False),
-    ("clear_time", "clear_time", "clear time [s]", False),
-    ("collided", "collision_rate", "collision rate", False),
-    ("vehicle_delay", "vehicle_delay", "vehicle delay [s]", False),
-    ("return", "return", "return", True),
-    ("emv_reduction_vs_siren", "emv_reduction_vs_siren", "EMV time reduction vs siren [%]",
-     True),
+# Every name of the two split-off modules stays importable from here.
+from dqjl_marl.experiments.learner_runs import (  # noqa: F401
+    CURVE_METRICS,
+    ENV_NAME,
+    EVAL_METRICS,
+    HIGHER_IS_BETTER,
+    REFERENCES,
+    TRAINING_JSON_METRICS,
+    EvalRecord,
+    Run,
+    _atomic_write,
+    _episode_values,
+    _finite,
+    _is_run_dir,
+    _json_default,
+    _rho_tag,
+    _t975,
+    curve_band,
+    expand_runs,
+    group_runs,
+    learning_curves,
+    load_run,
+    load_runs,
+    nan_running_mean,
+    read_metrics,
+    run_label,
+    task_name,
 )
-HIGHER_IS_BETTER = {m: hb for _, m, _, hb in EVAL_METRICS}
-TRAINING_JSON_METRICS = ("return", "collision_rate", "clear_time")
-ENV_NAME = "dqjl"
-
-
-# Files --------------------------------------------------------------------------------------
-def _atomic_write(path: Path, text: str) -> None:
-    write_atomic(path, text)
-
-
-def _json_default(o: Any) -> Any:
-    if isinstance(o, np.integer):
-        return int(o)
-    if isinstance(o, np.floating):
-        return float(o)
-    if isinstance(o, np.ndarray):
-        return o.tolist()
-    raise TypeError(f"not JSON serialisable: {type(o)}")
-
-
-def _finite(x: float) -> float | None:
-    return float(x) if x is not None and math.isfinite(x) else None
-
-
-# Runs ---------------------------------------------------------------------------------------
-@dataclass
-class Run:
-    """One training run folder."""
-
-    path: Path
-    name: str
-    label: str
-    seed: int
-    config: dict[str, Any]
-    summary: dict[str, Any]
-    episodes: dict[str, np.ndarray] = field(repr=False)
-    wall_estimated: bool = False
-
-    @property
-    def centralized(self) -> bool:
-        return "variant" in self.config and "learner" not in self.config
-
-
-def run_label(config: dict[str, Any]) -> str:
-    """``<recipe>/<learner or variant>[-global][-key=value]`` of a run's config (``learner`` wins
-    over ``variant``; runs with the same label are seeds of one learner)."""
-    name = config.get("learner") or config.get("variant")
-    if not name:
-        raise ConfigError("config.yaml has neither 'learner' nor 'variant'; valid: a dqjl run")
-    # Settings that make a different learner, not another seed: global observations (the
-    # decentralized default is local) and training-time scenario overrides such as rho.
-    if config.get("observation", "local") != "local":
-        name = f"{name}-{config['observation']}"
-    for k, v in sorted((config.get("env_overrides") or {}).items()):
-        name = f"{name}-{k}={v}"
-    recipe = config.get("recipe")
-    return f"{recipe}/{name}" if recipe else str(name)
-
-
-def _is_run_dir(p: Path) -> bool:
-    return (p.is_dir() and ".partial-" not in p.name and (p / "config.yaml").is_file()
-            and (p / "metrics.csv").is_file())
-
-
-def expand_runs(patterns: Sequence[str | Path]) -> list[Path]:
-    """Run folders matching ``patterns`` (globs, run folders, or folders holding run folders)."""
-    found: dict[Path, None] = {}
-    for pat in patterns:
-        hits = sorted(glob(str(pat))) or ([str(pat)] if Path(pat).exists() else [])
-        if not hits:
-            raise FileNotFoundError(f"--runs {pat!r} matches nothing; valid: run folders or globs")
-        for h in hits:
-            p = Path(h)
-            if _is_run_dir(p):
-                found[p] = None
-            elif p.is_dir():
-                for sub in sorted(p.iterdir()):
-                    if _is_run_dir(sub):
-                        found[sub] = None
-    if not found:
-        raise FileNotFoundError(
-            f"--runs {list(map(str, patterns))} holds no run folder (config.yaml + metrics.csv)")
-    return list(found)
-
-
-def read_metrics(metrics_csv: Path) -> dict[str, np.ndarray]:
-    """Episode rows of a metrics.csv (:func:`dqjl_marl.runs.read_episodes`) plus ``wall_s`` if
-    logged (NaN where missing)."""
-    return run_files.read_episodes(metrics_csv, (*run_files.EPISODE_COLUMNS, "wall_s"))
-
-
-def load_run(path: Path) -> Run:
-    """Read one run folder; wall time per row is logged, or estimated (see ``wall_estimated``):
-    ``summary.json``'s ``wall_s`` scaled by the fraction of env steps done at that row."""
-    path = Path(path)
-    config = run_files.read_run_mapping(path) or {}
-    summary = run_files.read_summary(path) or {}
-    ep = read_metrics(path / "metrics.csv")
-    estimated = False
-    if ep["wall_s"].size and not np.isfinite(ep["wall_s"]).all():
-        total = summary.get("wall_s")
-        steps = float(summary.get("env_steps") or (ep["env_step"][-1] if ep["env_step"].size
-                                                   else 0))
-        if total is not None and steps > 0:
-            est = float(total) * ep["env_step"] / steps
-            ep["wall_s"] = np.where(np.isfinite(ep["wall_s"]), ep["wall_s"], est)
-            estimated = True
-    return Run(path=path, name=path.name, label=run_label(config), seed=int(config.get("seed", 0)),
-               config=config, summary=summary, episodes=ep, wall_estimated=estimated)
-
-
-def load_runs(patterns: Sequence[str | Path]) -> list[Run]:
-    """Every run of ``patterns``, with run names made unique (parent prefix when needed)."""
-    runs = [load_run(p) for p in expand_runs(patterns)]
-    names = [r.name for r in runs]
-    for r in runs:
-        if names.count(r.name) > 1:
-            r.name = f"{r.path.parent.name}_{r.name}"
-    return runs
-
-
-def group_runs(runs: Sequence[Run]) -> dict[str, list[Run]]:
-    """Runs by learner label, centralized learners first, then by name; seeds sorted."""
-    groups: dict[str, list[Run]] = {}
-    for r in sorted(runs, key=lambda r: (not r.centralized, r.label, r.seed)):
-        groups.setdefault(r.label, []).append(r)
-    return groups
-
-
-# Curves -------------------------------------------------------------------------------------
-def nan_running_mean(x: np.ndarray, window: int) -> np.ndarray:
-    """Running mean over the last ``window`` entries ignoring NaN (NaN while none is finite).
-
-    ``train.plots.running_mean`` is the NaN-free version; clear time is NaN for collided
-    episodes, so it needs this one."""
-    x = np.asarray(x, dtype=float)
-    ok = np.isfinite(x)
-    c = np.cumsum(np.insert(np.where(ok, x, 0.0), 0, 0.0))
-    n = np.cumsum(np.insert(ok.astype(float), 0, 0.0))
-    idx = np.arange(1, x.size + 1)
-    lo = np.maximum(0, idx - window)
-    cnt = n[idx] - n[lo]
-    with np.errstate(invalid="ignore", divide="ignore"):
-        return np.where(cnt > 0, (c[idx] - c[lo]) / np.maximum(cnt, 1), np.nan)
-
-
-def _t975(df: np.ndarray) -> np.ndarray:
-    from dqjl_marl.core import metrics as _m
-
-    return np.array([_m._t975(int(d)) for d in np.ravel(df)]).reshape(np.shape(df))
-
-
-def curve_band(curves: Sequence[tuple[np.ndarray, np.ndarray]], points: int = 200
-               ) -> dict[str, np.ndarray] | None:
-    """Mean over seeds and 95% t CI half-width of curves ``(x, y)`` interpolated on a common
-    grid from the largest first x to the smallest last x (the range every seed covers)."""
-    curves = [(x, y) for x, y in curves if x.size and np.isfinite(x).all()]
-    if not curves:
-        return None
-    lo = max(float(x[0]) for x, _ in curves)
-    hi = min(float(x[-1]) for x, _ in curves)
-    if hi <= lo:
-        hi = lo
-    grid = np.linspace(lo, hi, points)
-    ys = []
-    for x, y in curves:
-        ok = np.isfinite(y)
-        ys.append(np.interp(grid, x[ok], y[ok]) if ok.any() else np.full(points, np.nan))
-    y = np.stack(ys)
-    n = np.isfinite(y).sum(0)
-    with np.errstate(invalid="ignore", divide="ignore"), warnings.catch_warnings():
-        warnings.simplefilter("ignore", RuntimeWarning)  # all-NaN columns: NaN is the answer
-        mean = np.nanmean(y, 0)
-        sd = np.nanstd(y, 0, ddof=1) if y.shape[0] > 1 else np.full(points, np.nan)
-        ci = np.where(n > 1, _t975(np.maximum(n - 1, 1)) * sd / np.sqrt(np.maximum(n, 1)),
-                      np.nan)
-    return {"x": grid, "mean": mean, "ci": ci, "n": n}
-
-
-def learning_curves(groups: dict[str, list[Run]], window: int = 100, points: int = 200
-                    ) -> dict[str, dict[str, dict[str, dict[str, np.ndarray] | None]]]:
-    """``{axis: {label: {metric: band}}}`` for axis ``env_steps`` and ``wall_s``."""
-    from dqjl_marl.train.plots import running_mean
-
-    out: dict[str, dict[str, Any]] = {"env_steps": {}, "wall_s": {}}
-    for label, runs in groups.items():
-        per_axis: dict[str, dict[str, list]] = {"env_steps": {}, "wall_s": {}}
-        for r in runs:
-            ep = r.episodes
-            ys = {"return": running_mean(ep["return"], window),
-                  "clear_time": nan_running_mean(ep["clear_time"], window),
-                  "collided": running_mean(ep["collided"], window)}
-            for axis, x in (("env_steps", ep["env_step"]), ("wall_s", ep["wall_s"])):
-                for m, y in ys.items():
-                    per_axis[axis].setdefault(m, []).append((x, y))
-        for axis in out:
-            out[axis][label] = {m: curve_band(c, points) for m, c in per_axis[axis].items()}
-    return out
+from dqjl_marl.experiments.learner_stats import (  # noqa: F401
+    _absolute,
+    _list,
+    aggregates,
+    check_marl_eval,
+    interval_estimate,
+    iqm,
+    marl_eval_data,
+    marl_eval_training_data,
+    performance_profile,
+    reference_scores,
+    score_matrices,
+    stratified_bootstrap,
+)
 
 
 # Evaluation ---------------------------------------------------------------------------------
-def _rho_tag(rho: float) -> str:
-    return f"rho{float(rho)!r}"
-
-
-def task_name(suite: str, rho: float) -> str:
-    """marl-eval task of a suite at a rho: ``heldout_rho0.25``, ``heldout_rho1.0``."""
-    return f"{Path(suite).stem}_{_rho_tag(rho)}"
-
-
 def supports_overrides(evaluate_fn: Callable[..., Any]) -> bool:
     """Whether ``evaluate_fn`` takes ``overrides=`` (scenario parameter overrides such as rho)."""
     try:
@@ -309,21 +128,6 @@ def parse_rhos(text: str | Sequence[float]) -> list[float]:
     if not out:
         raise ValueError(f"--rho {text!r} is empty; valid: e.g. 0.25,0.5,0.75,1.0")
     return out
-
-
-@dataclass
-class EvalRecord:
-    """One evaluation of one policy on one (suite, rho)."""
-
-    policy: str          # run name or reference rule
-    label: str           # learner label or rule name
-    seed: int | None
-    suite: str
-    rho: float
-    out: Path
-    rows: list[dict[str, Any]]
-    overall: dict[str, Any]
-    siren_by_index: dict[int, float]
 
 
 def evaluate_all(
@@ -379,17 +183,6 @@ def evaluate_all(
                 records.append(EvalRecord(name, label, seed, sname, float(rho), Path(folder),
                                           rows, res.summary["overall"], siren_idx))
     return records
-
-
-def _episode_values(rec: EvalRecord, key: str) -> np.ndarray:
-    """Per-episode values of a metric (``emv_reduction_vs_siren`` in percent per episode)."""
-    if key == "emv_reduction_vs_siren":
-        return np.array([
-            100.0 * (rec.siren_by_index[r["index"]] - r["emv_passing_time"])
-            / rec.siren_by_index[r["index"]]
-            if rec.siren_by_index.get(r["index"]) else math.nan for r in rec.rows], dtype=float)
-    return np.array([math.nan if r[key] is None else float(r[key]) for r in rec.rows],
-                    dtype=float)
 
 
 def _run_mean(rec: EvalRecord, key: str) -> float:
@@ -478,222 +271,6 @@ def table_csv(rows: Sequence[dict[str, Any]]) -> str:
             rec += [s["mean"], s["ci_seeds"], s["pooled_mean"], s["ci_pooled"]]
         w.writerow(["" if isinstance(v, float) and not math.isfinite(v) else v for v in rec])
     return buf.getvalue()
-
-
-# marl-eval JSON -----------------------------------------------------------------------------
-def _list(values: np.ndarray) -> list[float]:
-    return [float(v) for v in values if math.isfinite(v)]
-
-
-def _absolute(rec: EvalRecord, metrics: Sequence[str] | None = None) -> dict[str, list[float]]:
-    out = {}
-    for key, name, _, _ in EVAL_METRICS:
-        if metrics is None or name in metrics:
-            out[name] = _list(_episode_values(rec, key))
-    return out
-
-
-def marl_eval_data(records: Sequence[EvalRecord], runs: Sequence[Run]) -> dict[str, Any]:
-    """marl-eval raw data of the learners' final evaluations (see the module docstring)."""
-    by_name = {r.name: r for r in runs}
-    data: dict[str, Any] = {ENV_NAME: {}}
-    for rec in records:
-        if rec.seed is None:
-            continue
-        run = by_name[rec.policy]
-        task = data[ENV_NAME].setdefault(task_name(rec.suite, rec.rho), {})
-        metrics = _absolute(rec)
-        step = {"step_count": int(run.summary.get("env_steps") or run.episodes["env_step"][-1]),
-                "elapsed_time": float(run.summary.get("wall_s") or run.episodes["wall_s"][-1]),
-                **metrics}
-        task.setdefault(rec.label, {})[f"seed_{rec.seed}"] = {
-            "step_0": step, "absolute_metrics": dict(metrics)}
-    return data
-
-
-def marl_eval_training_data(records: Sequence[EvalRecord], runs: Sequence[Run],
-                            steps: int = 20) -> dict[str, Any]:
-    """marl-eval raw data whose steps are equal chunks of training episodes (the same number
-    of chunks for every run: ``min(steps, fewest episodes)``), ``absolute_metrics`` the final
-    evaluation of the same metrics (:data:`TRAINING_JSON_METRICS`)."""
-    by_name = {r.name: r for r in runs}
-    learned = [r for r in records if r.seed is not None]
-    if not learned:
-        return {ENV_NAME: {}}
-    k = max(1, min(steps, *(by_name[r.policy].episodes["return"].size for r in learned)))
-    data: dict[str, Any] = {ENV_NAME: {}}
-    for rec in learned:
-        ep = by_name[rec.policy].episodes
-        entry: dict[str, Any] = {}
-        for i, chunk in enumerate(np.array_split(np.arange(ep["return"].size), k)):
-            last = chunk[-1]
-            entry[f"step_{i}"] = {
-                "step_count": int(ep["env_step"][last]),
-                "elapsed_time": float(ep["wall_s"][last]) if math.isfinite(ep["wall_s"][last])
-                else 0.0,
-                "return": _list(ep["return"][chunk]),
-                "collision_rate": _list(ep["collided"][chunk]),
-                "clear_time": _list(ep["clear_time"][chunk]),
-            }
-        entry["absolute_metrics"] = _absolute(rec, TRAINING_JSON_METRICS)
-        task = data[ENV_NAME].setdefault(task_name(rec.suite, rec.rho), {})
-        task.setdefault(rec.label, {})[f"seed_{rec.seed}"] = entry
-    return data
-
-
-def reference_scores(records: Sequence[EvalRecord]) -> dict[str, Any]:
-    """``{task: {rule: {metric: mean}}}`` of the reference rules."""
-    out: dict[str, Any] = {}
-    for rec in records:
-        if rec.seed is None:
-            out.setdefault(task_name(rec.suite, rec.rho), {})[rec.policy] = {
-                name: _finite(mean_ci(_episode_values(rec, key))[0])
-                for key, name, _, _ in EVAL_METRICS}
-    return out
-
-
-def check_marl_eval(data: dict[str, Any]) -> list[str]:
-    """Problems that would break marl-eval's ``data_process_pipeline`` /
-    ``create_matrices_for_rliable`` (empty list: none): the same run keys per algorithm and
-    the same step keys and metric keys in every run and step, ``absolute_metrics`` last."""
-    problems: list[str] = []
-    for env, tasks in data.items():
-        ref_runs = ref_steps = ref_metrics = None
-        for task, algos in tasks.items():
-            for algo, runs in algos.items():
-                keys = sorted(runs)
-                if ref_runs is None:
-                    ref_runs = keys
-                elif keys != ref_runs:
-                    problems.append(f"{env}/{task}/{algo}: runs {keys} differ from {ref_runs}")
-                for run, steps in runs.items():
-                    skeys = list(steps)
-                    if not skeys or skeys[-1] != "absolute_metrics":
-                        problems.append(f"{env}/{task}/{algo}/{run}: absolute_metrics not last")
-                    if ref_steps is None:
-                        ref_steps = skeys
-                    elif skeys != ref_steps:
-                        problems.append(f"{env}/{task}/{algo}/{run}: steps differ")
-                    mets = set(steps.get("absolute_metrics", {}))
-                    if ref_metrics is None:
-                        ref_metrics = mets
-                    for s, vals in steps.items():
-                        have = set(vals) - {"step_count", "elapsed_time"}
-                        if have != ref_metrics:
-                            problems.append(f"{env}/{task}/{algo}/{run}/{s}: metrics {sorted(have)}"
-                                            f" differ from {sorted(ref_metrics)}")
-                        if s != "absolute_metrics" and "step_count" not in vals:
-                            problems.append(f"{env}/{task}/{algo}/{run}/{s}: no step_count")
-    return problems
-
-
-# rliable-style statistics -------------------------------------------------------------------
-# Hand-written with numpy: rliable (and marl-eval on top of it) pulls arch, scipy, seaborn,
-# pandas and absl (`pip download --no-deps rliable==1.2.0`: Requires-Dist arch, scipy, absl-py,
-# seaborn, pandas; id-marl-eval 0.0.4 additionally pins pandas==1.4.4 and needs neptune and
-# colorcet), none of which this project otherwise needs. The definitions follow rliable
-# (Agarwal et al., 2021): IQM = scipy.stats.trim_mean(scores, 0.25) over all runs x tasks;
-# stratified bootstrap = resample runs with replacement independently within each task;
-# percentile CIs; performance profile = fraction of (run, task) scores above tau.
-def iqm(scores: np.ndarray) -> float:
-    """Interquartile mean of all entries: drop ``floor(0.25 n)`` from each end of the sorted
-    values (``scipy.stats.trim_mean(..., 0.25, axis=None)``) and average the rest."""
-    a = np.sort(np.asarray(scores, dtype=float).ravel())
-    n = a.size
-    if n == 0:
-        return math.nan
-    cut = int(0.25 * n)
-    return float(a[cut:n - cut].mean())
-
-
-def stratified_bootstrap(scores: np.ndarray, reps: int, rng: np.random.Generator) -> np.ndarray:
-    """``(reps, runs, tasks)`` resamples: within each task (column), runs drawn with
-    replacement."""
-    runs, tasks = scores.shape
-    idx = rng.integers(0, runs, size=(reps, runs, tasks))
-    return np.take_along_axis(np.broadcast_to(scores, (reps, runs, tasks)), idx, axis=1)
-
-
-def interval_estimate(scores: np.ndarray, func: Callable[[np.ndarray], Any], reps: int = 2000,
-                      seed: int = 0, size: float = 0.95) -> tuple[Any, np.ndarray]:
-    """Point estimate and percentile CI ``(2, ...)`` of ``func`` under stratified bootstrap."""
-    rng = np.random.default_rng(seed)
-    point = np.asarray(func(scores))
-    boots = np.stack([np.asarray(func(s)) for s in stratified_bootstrap(scores, reps, rng)])
-    lo, hi = np.percentile(boots, [100 * (1 - size) / 2, 100 * (1 + size) / 2], axis=0)
-    return point, np.stack([lo, hi])
-
-
-def performance_profile(scores: np.ndarray, taus: np.ndarray) -> np.ndarray:
-    """Fraction of all (run, task) normalised scores strictly above each tau."""
-    s = np.asarray(scores, dtype=float).ravel()
-    return (s[None, :] > np.asarray(taus, dtype=float)[:, None]).mean(1)
-
-
-def score_matrices(data: dict[str, Any], metric: str, refs: dict[str, Any] | None = None
-                   ) -> tuple[dict[str, np.ndarray], list[str]]:
-    """``{algorithm: (runs, tasks)}`` normalised scores of ``metric`` from marl-eval data.
-
-    Per-run score = mean of the run's ``absolute_metrics`` list. Normalisation per task:
-    min-max over every algorithm's per-run scores and the reference rules' scores (``refs``,
-    e.g. siren and none), oriented so that 1 = the best and 0 = the worst score observed on
-    the task (lower-is-better metrics flipped). A task where all scores are equal gives 1.
-    Algorithms missing a task or with fewer runs than others are padded with NaN rows."""
-    tasks = sorted({t for env in data.values() for t in env})
-    algos: list[str] = []
-    for env in data.values():
-        for t in env.values():
-            for a in t:
-                if a not in algos:
-                    algos.append(a)
-    raw: dict[str, list[list[float]]] = {a: [] for a in algos}
-    for a in algos:
-        cols = []
-        for t in tasks:
-            runs = next((env[t][a] for env in data.values() if t in env and a in env[t]), {})
-            cols.append([float(np.mean(v["absolute_metrics"][metric]))
-                         if v["absolute_metrics"].get(metric) else math.nan
-                         for _, v in sorted(runs.items())])
-        n = max((len(c) for c in cols), default=0)
-        raw[a] = [c + [math.nan] * (n - len(c)) for c in cols]
-    higher = HIGHER_IS_BETTER.get(metric, True)
-    out = {a: np.asarray(raw[a], dtype=float).T for a in algos}  # (runs, tasks)
-    for j, t in enumerate(tasks):
-        vals = [out[a][:, j] for a in algos]
-        if refs and t in refs:
-            vals.append(np.array([v.get(metric) if v.get(metric) is not None else math.nan
-                                  for v in refs[t].values()], dtype=float))
-        allv = np.concatenate(vals) if vals else np.array([])
-        allv = allv[np.isfinite(allv)]
-        if not allv.size:
-            continue
-        lo, hi = float(allv.min()), float(allv.max())
-        for a in algos:
-            col = out[a][:, j]
-            norm = np.ones_like(col) if hi == lo else (col - lo) / (hi - lo)
-            out[a][:, j] = norm if higher else 1.0 - norm
-            out[a][~np.isfinite(col), j] = math.nan
-    return out, tasks
-
-
-def aggregates(data: dict[str, Any], refs: dict[str, Any], metrics: Sequence[str],
-               reps: int = 2000, taus: np.ndarray | None = None) -> dict[str, Any]:
-    """IQM with 95% stratified-bootstrap CIs and performance profiles per metric/algorithm."""
-    taus = np.linspace(0.0, 1.0, 51) if taus is None else np.asarray(taus)
-    out: dict[str, Any] = {"taus": taus.tolist(), "metrics": {}}
-    for metric in metrics:
-        mats, tasks = score_matrices(data, metric, refs)
-        per_algo = {}
-        for a, m in mats.items():
-            m = m[np.isfinite(m).all(1)]  # runs with every task
-            if not m.size:
-                continue
-            point, ci = interval_estimate(m, iqm, reps=reps)
-            prof, pci = interval_estimate(m, lambda s: performance_profile(s, taus), reps=reps)
-            per_algo[a] = {"iqm": float(point), "iqm_ci": ci.tolist(), "runs": int(m.shape[0]),
-                           "profile": prof.tolist(), "profile_ci": pci.tolist()}
-        out["metrics"][metric] = {"tasks": tasks, "algorithms": per_algo}
-    return out
 
 
 # The whole comparison -----------------------------------------------------------------------
