@@ -95,7 +95,9 @@ def learners(num_envs: int, episodes_batched: int, episodes_pz: int, work: Path)
             cfg = load_config(f"marl_{learner}", {
                 "progress": False, "eval_episodes": 0, "threads": 1, "seed": 0,
                 "episodes": eps, "env_backend": backend, "num_envs": n,
-                "out_dir": str(work), "learning_starts": 500,
+                "out_dir": str(work),
+                # the wrapper path's short runs must reach their first update too
+                "learning_starts": 500 if backend == "batched" else 64,
             })
             s = marl.train(cfg, work / f"{learner}_{backend}")["summary"]
             res[backend] = {
@@ -162,7 +164,7 @@ def main(argv: list[str] | None = None) -> dict:
     ap.add_argument("--seconds", type=float, default=3.0, help="timing window per env case")
     ap.add_argument("--num-envs", type=int, default=256, help="rows of the batched learners")
     ap.add_argument("--episodes-batched", type=int, default=600)
-    ap.add_argument("--episodes-pz", type=int, default=6)
+    ap.add_argument("--episodes-pz", type=int, default=10)
     ap.add_argument("--quick", action="store_true", help="smoke run (tiny sizes)")
     ap.add_argument("--out", type=Path, default=None)
     args = ap.parse_args(argv)
