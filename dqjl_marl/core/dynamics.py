@@ -143,132 +143,32 @@ def step(
     Returns:
         The new state and a :class:`StepResult`.
     """
-    dt, L = params.dt, params.road_length
+    L = params.road_length
     active = state.real & ~state.departed
-    one = len(state.t) == 1
-    if one:  # a single env: its draws are hashed from Python ints (rng.normal_one)
-        key0, t0 = int(state.key[0]), int(state.t[0])
-    lane, v, x = state.lane, state.v, state.x
+    one = len(state.t) == 1  # a single env takes the scalar fast paths of the helpers below
 
-    # 1. Instructions: z = 1 and a geometric reaction time on {1, 2, ...}. Only connected
-    #    vehicles can be instructed; unconnected ones react to the siren (rho < 1).
-    instr = np.asarray(instructions, dtype=bool)
-    if np.count_nonzero(state.real > state.connected):  # (bools: real & ~connected)
-        unconnected = state.real & ~state.connected
-        instr = (instr & ~unconnected) | (siren_instructions(state, params) & unconnected)
-    instr = instr & active & ~state.z
-    z = state.z | instr
-    reaction = state.reaction
-    instructed_at = state.instructed_at
-    if np.count_nonzero(instr):
-        rows, cols = instr.nonzero()  # (the method skips np.nonzero's wrapper)
-        if len(rows) <= rng.SMALL and one:
-            draw = rng.geometric_one(key0, rng.REACTION, t0, cols.tolist(), params.reaction_p)
-        else:
-            draw = rng.geometric(
-                state.key[rows], rng.REACTION, state.t[rows], cols, params.reaction_p
-            )
-        reaction = reaction.copy()
-        if one:
-            reaction[0, cols] = draw
-        else:
-            reaction[rows, cols] = draw
-        instructed_at = np.where(instr, state.t[:, None], instructed_at)
-
+    # 1. Instructions: z = 1 and a geometric reaction time on {1, 2, ...}.
+    instr, z, reaction, instructed_at = _instruct(state, instructions, params, active, one)
     # 2. Deceleration: reacting vehicles count down; reacted ones brake with b* + noise.
-    reacting = z & (reaction > 0) & active  # a departed vehicle is inert
-    if np.count_nonzero(reacting):
-        reaction = reaction - reacting
-    braking = z & ~reacting & active
-    decel = np.zeros(v.shape)
-    moving_brakers = braking & (v > 0)
-    if np.count_nonzero(moving_brakers):
-        rows, cols = moving_brakers.nonzero()
-        at = (0, cols) if one else (rows, cols)  # (1-d indexing is cheaper for one env)
-        sigma = np.where(lane[at] == 0, params.decel_noise_lane0, params.decel_noise_lane1)
-        if len(rows) <= rng.SMALL and one:
-            eps = sigma * rng.normal_one(key0, rng.DECEL_NOISE, t0, cols.tolist())
-        else:
-            eps = sigma * rng.normal(state.key[rows], rng.DECEL_NOISE, state.t[rows], cols)
-        decel[at] = np.maximum(0.0, state.b_star[at] + eps)
-
+    reaction, braking, decel = _decelerate(state, z, reaction, active, params, one)
     # 3. Kinematics (explicit Euler): x += v dt, then v -= b dt (optionally IDM).
-    x_new = np.where(active, x + v * dt, x)
-    if params.car_following == "idm":
-        gap, v_lead = _leaders(state.order, x, v, state.length, lane, active)
-        vb = state.v_b[:, None]
-        acc = idm_acceleration(
-            v, vb, gap, v - v_lead, params.idm_accel, state.b_star,
-            params.idm_min_gap, params.idm_headway,
-        )
-        acc = np.maximum(acc, -params.idm_max_decel)
-        acc = np.where(braking, np.minimum(-decel, acc), acc)
-        v_new = np.where(active, np.minimum(np.maximum(v + acc * dt, 0.0), vb), v)
-    else:
-        v_new = np.maximum(0.0, v - decel * dt)
-    # (v_b - v) dt equals v_b dt - (x_new - x) but is exactly 0 for a vehicle at v_b.
-    lost = state.lost + np.where(active, (state.v_b[:, None] - v) * dt, 0.0)
-
+    x_new, v_new, lost = _kinematics(state, active, braking, decel, params)
     # 4. Pull-over: a stopped yielding lane-0 vehicle moves to lane 1 at its position.
-    pull = active & z & (lane == 0) & (v_new == 0.0)
-    if params.pullover_requires_gap and np.count_nonzero(pull):
-        pull &= ~_blocked(pull, x_new, state.length, lane, active, params.safety_gap)
-    lane_new = np.where(pull, np.int8(1), lane) if np.count_nonzero(pull) else lane
-
+    lane_new = _pull_over(state, active, z, x_new, v_new, params)
     # 5. Departure: rear past L.
     departed = state.departed | (state.real & (x_new - state.length > L))
     active_new = state.real & ~departed
-
-    # 6. Collision, per lane, between on-segment vehicles.
-    # (Rows already done are frozen below, overlaps included.)
-    if check_collisions:
-        order = sort_order(x_new, lane_new, active_new, L)
-        hit, crashed_now = collisions(order, x_new, state.length, lane_new, active_new,
-                                      params.safety_gap)
-    else:
-        order = sort_order(x_new, lane_new, active_new, L) if params.car_following == "idm" \
-            else state.order
-        hit, crashed_now = np.zeros(state.t.shape, dtype=bool), None
-
+    # 6. Collision, per lane, between on-segment vehicles (rows already done are frozen below,
+    #    overlaps included).
+    order, hit, crashed_now = _collide(state, x_new, lane_new, active_new, params,
+                                       check_collisions)
     # 7. The EMV (docs/model.md §7): IDM behind the nearest lane-0 vehicle ahead, never
-    # overlapping it.
+    #    overlapping it.
     lane0_new = active_new & (lane_new == 0)
-    if len(lane0_new) == 1:  # a single env: Python floats are ~4x cheaper than numpy calls
-        nr, nv = lane0_leader_one(x_new, v_new, state.length, lane0_new)
-        old = (state.emv_x, state.emv_v, state.emv_lead_rear, state.emv_lead_v)
-        ex, ev = emv_step_one(params, *(a.item() for a in old), nr, nv)
-        emv_x, emv_v = np.array([ex]), np.array([ev])
-        new_rear, new_v = np.array([nr]), np.array([nv])
-        through = ex >= L
-    else:
-        new_rear, new_v = lane0_leader(x_new, v_new, state.length, lane0_new)
-        emv_x, emv_v = emv_step(
-            params, state.emv_x, state.emv_v, state.emv_lead_rear, state.emv_lead_v,
-            new_rear, new_v,
-        )
-        through = np.count_nonzero(emv_x >= L)
-    emv_pass = state.emv_pass_time
-    if through:
-        emv_pass = passing_time(params, state.t, state.emv_x, emv_x, emv_pass)
-
+    emv_x, emv_v, new_rear, new_v, emv_pass = _emv(state, params, x_new, v_new, lane0_new)
     # Reward, termination, truncation (docs/model.md §5).
-    t_new = state.t + 1
-    if one:
-        n0_one = np.count_nonzero(lane0_new)  # (ndarray.sum with an axis: ~3 ufunc calls)
-        n0 = np.array([n0_one])  # int64, as the sum
-        comps, reward, terminated, truncated, clear_time = _outcome_one(
-            params, state, n0_one, bool(hit[0])
-        )
-    else:
-        n0 = lane0_new.sum(axis=1)
-        comps = components(params, n0, hit)
-        reward = combine(params, comps, hit)
-        cleared = n0 == 0
-        terminated = cleared | (hit & params.terminate_on_collision)
-        truncated = (t_new >= state.t_max) & ~terminated
-        clear_time = state.clear_time
-        if np.count_nonzero(cleared):
-            clear_time = np.where(np.isnan(clear_time) & cleared, t_new * dt, clear_time)
+    n0, comps, reward, terminated, truncated, clear_time = _outcome(
+        state, params, lane0_new, hit, one)
 
     new = _new_state(  # (make_state without its field-name check: every field is here)
         x=x_new,
@@ -286,7 +186,7 @@ def step(
         lost=lost,
         order=order,
         v_b=state.v_b,
-        t=t_new,
+        t=state.t + 1,
         t_max=state.t_max,
         key=state.key,
         emv_x=emv_x,
@@ -310,6 +210,157 @@ def step(
             if np.count_nonzero(done):
                 new, result = _freeze(done, state, new, result)
     return new, result
+
+
+# The numbered parts of the transition. Each takes the scalar path for a single env (``one``:
+# its random draws hashed from Python ints, 1-d indexing, Python floats for the EMV and the
+# outcome), which gives the same numbers as the batched path, only faster.
+def _instruct(state: State, instructions: np.ndarray, params: Params, active: np.ndarray,
+              one: bool):
+    """Step 1: ``(instr, z, reaction, instructed_at)``. Only connected vehicles can be
+    instructed; unconnected ones react to the siren (rho < 1)."""
+    instr = np.asarray(instructions, dtype=bool)
+    if np.count_nonzero(state.real > state.connected):  # (bools: real & ~connected)
+        unconnected = state.real & ~state.connected
+        instr = (instr & ~unconnected) | (siren_instructions(state, params) & unconnected)
+    instr = instr & active & ~state.z
+    z = state.z | instr
+    reaction = state.reaction
+    instructed_at = state.instructed_at
+    if np.count_nonzero(instr):
+        rows, cols = instr.nonzero()  # (the method skips np.nonzero's wrapper)
+        if len(rows) <= rng.SMALL and one:
+            draw = rng.geometric_one(int(state.key[0]), rng.REACTION, int(state.t[0]),
+                                     cols.tolist(), params.reaction_p)
+        else:
+            draw = rng.geometric(
+                state.key[rows], rng.REACTION, state.t[rows], cols, params.reaction_p
+            )
+        reaction = reaction.copy()
+        if one:
+            reaction[0, cols] = draw
+        else:
+            reaction[rows, cols] = draw
+        instructed_at = np.where(instr, state.t[:, None], instructed_at)
+    return instr, z, reaction, instructed_at
+
+
+def _decelerate(state: State, z: np.ndarray, reaction: np.ndarray, active: np.ndarray,
+                params: Params, one: bool):
+    """Step 2: ``(reaction, braking, decel)``; noise only for vehicles that still move."""
+    v, lane = state.v, state.lane
+    reacting = z & (reaction > 0) & active  # a departed vehicle is inert
+    if np.count_nonzero(reacting):
+        reaction = reaction - reacting
+    braking = z & ~reacting & active
+    decel = np.zeros(v.shape)
+    moving_brakers = braking & (v > 0)
+    if np.count_nonzero(moving_brakers):
+        rows, cols = moving_brakers.nonzero()
+        at = (0, cols) if one else (rows, cols)  # (1-d indexing is cheaper for one env)
+        sigma = np.where(lane[at] == 0, params.decel_noise_lane0, params.decel_noise_lane1)
+        if len(rows) <= rng.SMALL and one:
+            eps = sigma * rng.normal_one(int(state.key[0]), rng.DECEL_NOISE, int(state.t[0]),
+                                         cols.tolist())
+        else:
+            eps = sigma * rng.normal(state.key[rows], rng.DECEL_NOISE, state.t[rows], cols)
+        decel[at] = np.maximum(0.0, state.b_star[at] + eps)
+    return reaction, braking, decel
+
+
+def _kinematics(state: State, active: np.ndarray, braking: np.ndarray, decel: np.ndarray,
+                params: Params):
+    """Step 3: ``(x_new, v_new, lost)`` by explicit Euler, IDM with ``car_following: idm``."""
+    dt, lane, v, x = params.dt, state.lane, state.v, state.x
+    x_new = np.where(active, x + v * dt, x)
+    if params.car_following == "idm":
+        gap, v_lead = _leaders(state.order, x, v, state.length, lane, active)
+        vb = state.v_b[:, None]
+        acc = idm_acceleration(
+            v, vb, gap, v - v_lead, params.idm_accel, state.b_star,
+            params.idm_min_gap, params.idm_headway,
+        )
+        acc = np.maximum(acc, -params.idm_max_decel)
+        acc = np.where(braking, np.minimum(-decel, acc), acc)
+        v_new = np.where(active, np.minimum(np.maximum(v + acc * dt, 0.0), vb), v)
+    else:
+        v_new = np.maximum(0.0, v - decel * dt)
+    # (v_b - v) dt equals v_b dt - (x_new - x) but is exactly 0 for a vehicle at v_b.
+    lost = state.lost + np.where(active, (state.v_b[:, None] - v) * dt, 0.0)
+    return x_new, v_new, lost
+
+
+def _pull_over(state: State, active: np.ndarray, z: np.ndarray, x_new: np.ndarray,
+               v_new: np.ndarray, params: Params) -> np.ndarray:
+    """Step 4: the new lanes (``pullover_requires_gap``: only where lane 1 has room)."""
+    lane = state.lane
+    pull = active & z & (lane == 0) & (v_new == 0.0)
+    if params.pullover_requires_gap and np.count_nonzero(pull):
+        pull &= ~_blocked(pull, x_new, state.length, lane, active, params.safety_gap)
+    return np.where(pull, np.int8(1), lane) if np.count_nonzero(pull) else lane
+
+
+def _collide(state: State, x_new: np.ndarray, lane_new: np.ndarray, active_new: np.ndarray,
+             params: Params, check: bool):
+    """Step 6: ``(order, hit, crashed_now)``; with ``check`` False no collision is looked for
+    (``crashed_now`` None)."""
+    L = params.road_length
+    if check:
+        order = sort_order(x_new, lane_new, active_new, L)
+        hit, crashed_now = collisions(order, x_new, state.length, lane_new, active_new,
+                                      params.safety_gap)
+    else:
+        order = sort_order(x_new, lane_new, active_new, L) if params.car_following == "idm" \
+            else state.order
+        hit, crashed_now = np.zeros(state.t.shape, dtype=bool), None
+    return order, hit, crashed_now
+
+
+def _emv(state: State, params: Params, x_new: np.ndarray, v_new: np.ndarray,
+         lane0_new: np.ndarray):
+    """Step 7: ``(emv_x, emv_v, leader rear, leader speed, passing time)`` after the step."""
+    L = params.road_length
+    if len(lane0_new) == 1:  # a single env: Python floats are ~4x cheaper than numpy calls
+        nr, nv = lane0_leader_one(x_new, v_new, state.length, lane0_new)
+        old = (state.emv_x, state.emv_v, state.emv_lead_rear, state.emv_lead_v)
+        ex, ev = emv_step_one(params, *(a.item() for a in old), nr, nv)
+        emv_x, emv_v = np.array([ex]), np.array([ev])
+        new_rear, new_v = np.array([nr]), np.array([nv])
+        through = ex >= L
+    else:
+        new_rear, new_v = lane0_leader(x_new, v_new, state.length, lane0_new)
+        emv_x, emv_v = emv_step(
+            params, state.emv_x, state.emv_v, state.emv_lead_rear, state.emv_lead_v,
+            new_rear, new_v,
+        )
+        through = np.count_nonzero(emv_x >= L)
+    emv_pass = state.emv_pass_time
+    if through:
+        emv_pass = passing_time(params, state.t, state.emv_x, emv_x, emv_pass)
+    return emv_x, emv_v, new_rear, new_v, emv_pass
+
+
+def _outcome(state: State, params: Params, lane0_new: np.ndarray, hit: np.ndarray, one: bool):
+    """Reward and episode end (docs/model.md §5): ``(n0, components, reward, terminated,
+    truncated, clear_time)``."""
+    if one:
+        n0_one = np.count_nonzero(lane0_new)  # (ndarray.sum with an axis: ~3 ufunc calls)
+        n0 = np.array([n0_one])  # int64, as the sum
+        comps, reward, terminated, truncated, clear_time = _outcome_one(
+            params, state, n0_one, bool(hit[0])
+        )
+        return n0, comps, reward, terminated, truncated, clear_time
+    t_new = state.t + 1
+    n0 = lane0_new.sum(axis=1)
+    comps = components(params, n0, hit)
+    reward = combine(params, comps, hit)
+    cleared = n0 == 0
+    terminated = cleared | (hit & params.terminate_on_collision)
+    truncated = (t_new >= state.t_max) & ~terminated
+    clear_time = state.clear_time
+    if np.count_nonzero(cleared):
+        clear_time = np.where(np.isnan(clear_time) & cleared, t_new * params.dt, clear_time)
+    return n0, comps, reward, terminated, truncated, clear_time
 
 
 def _new_state(**fields: np.ndarray) -> State:
