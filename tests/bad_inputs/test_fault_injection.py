@@ -171,6 +171,11 @@ def test_sumo_study_killed_at_random_points_resumes_identically(tmp_path):
     from dqjl_marl.experiments import sensitivity as sens
     from dqjl_marl.experiments.executor import ProcessExecutor
 
+    try:  # where the episode task and the row writer live
+        from dqjl_marl.experiments import sumo_pool as pool
+    except ImportError:  # pragma: no cover - before the study's split
+        pool = sens
+
     class Inline(ProcessExecutor):  # the executor path, in this process (no SUMO workers)
         name = "inline"
 
@@ -184,11 +189,13 @@ def test_sumo_study_killed_at_random_points_resumes_identically(tmp_path):
     study(tmp_path / "ref")
     rng = random.Random(SEED + 2)
     points = [
-        (sens._Appender, "write", rng.randint(1, 3), True),  # a row written
-        (sens, "run_episode_task", rng.randint(1, 4), True),  # an episode done, not written
+        (pool._Appender, "write", rng.randint(1, 3), True),  # a row written
+        # an episode done, not written (patched where the study's executor path looks it up)
+        (sens if hasattr(sens, "run_episode_task") else pool, "run_episode_task",
+         rng.randint(1, 3), True),
     ]
     assert _until_done(lambda: study(tmp_path / "run"), lambda: study(tmp_path / "run"),
-                       points, "SUMO study") >= 1
+                       points, "SUMO study") >= 2
     drop = ("wall", "time_s", "attempt")
     key = lambda r: r  # noqa: E731 - rows compare whole (sorted: completion order may differ)
     got = sorted(_rows(tmp_path / "run" / "episodes.csv", drop)[1:], key=key)
