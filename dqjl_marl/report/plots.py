@@ -147,3 +147,37 @@ def time_space(
     path.parent.mkdir(parents=True, exist_ok=True)
     time_space_grid(list(runs), params, row=row, path=path, metrics=metrics)
     return path
+
+
+def mdp_vs_sumo_figure(csv_path: Path, path: Path) -> bool:
+    """Scatter of MDP against SUMO EMV passing time per scenario and system pair."""
+    import csv
+
+    import numpy as np
+    from matplotlib.figure import Figure
+
+    if not csv_path.is_file():
+        return False
+    with csv_path.open(newline="") as fh:
+        rows = list(csv.DictReader(fh))
+    if not rows:
+        return False
+    fig = Figure(figsize=(4.6, 4.2), dpi=100, layout="constrained")
+    ax = fig.subplots()
+    pairs = sorted({(r["mdp_policy"], r["sumo_system"]) for r in rows})
+    hi = 0.0
+    for k, (m, s) in enumerate(pairs):
+        sel = [r for r in rows if r["mdp_policy"] == m and r["sumo_system"] == s]
+        x = np.array([float(r["mdp_emv_passing_time"]) for r in sel])
+        y = np.array([float(r["sumo_emv_passing_time"]) for r in sel])
+        ok = np.isfinite(x) & np.isfinite(y)
+        if ok.any():
+            hi = max(hi, float(x[ok].max()), float(y[ok].max()))
+        ax.scatter(x[ok], y[ok], s=8, alpha=0.6, color=f"C{k}", label=f"{m} / {s}")
+    ax.plot([0, hi], [0, hi], color="0.5", lw=1, ls=":")
+    ax.set_xlabel("MDP EMV passing time [s]")
+    ax.set_ylabel("SUMO EMV passing time [s]")
+    ax.legend(fontsize=7)
+    ax.grid(alpha=0.3)
+    write_atomic(path, fig.savefig)
+    return True

@@ -1,9 +1,9 @@
-"""The reproduction report: ``report.md`` and ``report.html`` from one list of sections.
+"""The reproduction report's sections (training, policies, SUMO, time-space, differences).
 
-Both files are written from the same blocks (headings, paragraphs, markdown tables, figures,
-code), so no markdown converter is needed: the HTML is self-contained (figures embedded as
-base64 PNG), the markdown links the figures by relative path. ``report.json`` is the manifest:
-every figure and table of the report with its source file, which the tests check.
+The document and its writers live in :mod:`dqjl_marl.report.document` (markdown and
+self-contained HTML from the same blocks, ``report.json`` the manifest of every figure and table,
+which the tests check); :func:`dqjl_marl.report.build.build_report` calls :func:`write_report`
+with what it reads from a reproduce folder.
 
 A docs copy (``docs_copy``) writes ``report.md`` with downscaled, palette-quantized PNGs under
 ``img/`` (small enough to commit).
@@ -11,37 +11,28 @@ A docs copy (``docs_copy``) writes ``report.md`` with downscaled, palette-quanti
 
 from __future__ import annotations
 
-import base64
-import html
 import json
 import math
-import os
 import re
-from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 from dqjl_marl.core.metrics import format_mean_ci
-from dqjl_marl.runs import write_atomic
+from dqjl_marl.report.document import (  # noqa: F401 (re-exported)
+    Block,
+    Report,
+    _atomic,
+    _rel,
+    _small_png,
+    copy_for_docs,
+    manifest,
+    render_html,
+    render_markdown,
+)
+from dqjl_marl.report.plots import mdp_vs_sumo_figure as _mdp_vs_sumo_figure
 
 PAPER_REDUCTION_PCT = 14.89
 REF_SPACING, REF_VB = 12.5, 5.0
-
-Block = tuple[str, Any]
-
-
-@dataclass
-class Report:
-    """Sections of blocks: ``("p", text)``, ``("table", (name, markdown lines))``,
-    ``("img", (name, path, caption))``, ``("code", text)``."""
-
-    title: str
-    sections: list[tuple[str, list[Block]]] = field(default_factory=list)
-
-    def section(self, heading: str) -> list[Block]:
-        blocks: list[Block] = []
-        self.sections.append((heading, blocks))
-        return blocks
 
 
 # Helpers -------------------------------------------------------------------------------------
@@ -55,10 +46,6 @@ def _fmt(mean: float | None, ci: float | None = None, d: int = 1) -> str:
 
 def _table_lines(md: str) -> list[str]:
     return [ln for ln in md.splitlines() if ln.startswith("|")]
-
-
-def _rel(path: Path, root: Path) -> str:
-    return os.path.relpath(path, root).replace(os.sep, "/")
 
 
 # Sections ------------------------------------------------------------------------------------
@@ -240,40 +227,6 @@ def _short(policy: str | None) -> str:
     return Path(policy).name if "/" in str(policy) else str(policy)
 
 
-def _mdp_vs_sumo_figure(csv_path: Path, path: Path) -> bool:
-    """Scatter of MDP against SUMO EMV passing time per scenario and system pair."""
-    import csv
-
-    import numpy as np
-    from matplotlib.figure import Figure
-
-    if not csv_path.is_file():
-        return False
-    with csv_path.open(newline="") as fh:
-        rows = list(csv.DictReader(fh))
-    if not rows:
-        return False
-    fig = Figure(figsize=(4.6, 4.2), dpi=100, layout="constrained")
-    ax = fig.subplots()
-    pairs = sorted({(r["mdp_policy"], r["sumo_system"]) for r in rows})
-    hi = 0.0
-    for k, (m, s) in enumerate(pairs):
-        sel = [r for r in rows if r["mdp_policy"] == m and r["sumo_system"] == s]
-        x = np.array([float(r["mdp_emv_passing_time"]) for r in sel])
-        y = np.array([float(r["sumo_emv_passing_time"]) for r in sel])
-        ok = np.isfinite(x) & np.isfinite(y)
-        if ok.any():
-            hi = max(hi, float(x[ok].max()), float(y[ok].max()))
-        ax.scatter(x[ok], y[ok], s=8, alpha=0.6, color=f"C{k}", label=f"{m} / {s}")
-    ax.plot([0, hi], [0, hi], color="0.5", lw=1, ls=":")
-    ax.set_xlabel("MDP EMV passing time [s]")
-    ax.set_ylabel("SUMO EMV passing time [s]")
-    ax.legend(fontsize=7)
-    ax.grid(alpha=0.3)
-    write_atomic(path, fig.savefig)
-    return True
-
-
 def _time_space(rep: Report, out: Path, ev: dict) -> None:
     b = rep.section("Time-space diagrams")
     fig = out / "eval" / "compare" / "time_space.png"
@@ -388,110 +341,6 @@ def _departures() -> list[str] | None:
     return lines if len(lines) > 2 else None
 
 
-# Writers -------------------------------------------------------------------------------------
-_INLINE = [(re.compile(r"\*\*(.+?)\*\*"), r"<b>\1</b>"), (re.compile(r"`([^`]+)`"),
-                                                        r"<code>\1</code>")]
-
-
-def _inline_html(text: str) -> str:
-    s = html.escape(text, quote=False)
-    for pat, rep in _INLINE:
-        s = pat.sub(rep, s)
-    return s
-
-
-def _md_table_html(lines: list[str]) -> str:
-    rows = [[c.strip() for c in ln.strip().strip("|").split("|")] for ln in lines
-            if not re.fullmatch(r"\|(\s*:?-+:?\s*\|)+", ln.strip())]
-    if not rows:
-        return ""
-    head = "".join(f"<th>{_inline_html(c)}</th>" for c in rows[0])
-    body = "".join("<tr>" + "".join(f"<td>{_inline_html(c)}</td>" for c in r) + "</tr>"
-                   for r in rows[1:])
-    return f"<table><thead><tr>{head}</tr></thead><tbody>{body}</tbody></table>"
-
-
-def render_markdown(rep: Report, root: Path, image_map: dict[Path, str] | None = None) -> str:
-    out = [f"# {rep.title}", ""]
-    for heading, blocks in rep.sections:
-        out += [f"## {heading}", ""]
-        for kind, val in blocks:
-            if kind == "p":
-                out += [val, ""]
-            elif kind == "list":
-                out += [f"- {item}" for item in val] + [""]
-            elif kind == "code":
-                out += ["```bash", val, "```", ""]
-            elif kind == "table":
-                out += [*val[1], ""]
-            elif kind == "img":
-                _name, path, cap = val
-                ref = image_map[path] if image_map else _rel(path, root)
-                out += [f"![{cap}]({ref})", "", f"*{cap}*", ""]
-    return "\n".join(out)
-
-
-_CSS = ("body{font-family:sans-serif;max-width:1100px;margin:2em auto;padding:0 1em;"
-        "line-height:1.4}table{border-collapse:collapse;margin:1em 0;font-size:0.85em}"
-        "td,th{border:1px solid #ccc;padding:3px 6px}th{background:#eee}img{max-width:100%}"
-        "pre{background:#f4f4f4;padding:0.6em;overflow-x:auto}figcaption{font-size:0.85em;"
-        "color:#444}")
-
-
-def render_html(rep: Report) -> str:
-    out = ["<!DOCTYPE html><html><head><meta charset='utf-8'>",
-           f"<title>{html.escape(rep.title)}</title><style>{_CSS}</style></head><body>",
-           f"<h1>{html.escape(rep.title)}</h1>"]
-    for heading, blocks in rep.sections:
-        out.append(f"<h2>{_inline_html(heading)}</h2>")
-        for kind, val in blocks:
-            if kind == "p":
-                out.append(f"<p>{_inline_html(val)}</p>")
-            elif kind == "list":
-                out.append("<ul>" + "".join(f"<li>{_inline_html(i)}</li>" for i in val)
-                           + "</ul>")
-            elif kind == "code":
-                out.append(f"<pre>{html.escape(val)}</pre>")
-            elif kind == "table":
-                out.append(_md_table_html(val[1]))
-            elif kind == "img":
-                _name, path, cap = val
-                data = base64.b64encode(Path(path).read_bytes()).decode()
-                out.append(f"<figure><img alt='{html.escape(cap, quote=True)}' "
-                           f"src='data:image/png;base64,{data}'><figcaption>"
-                           f"{_inline_html(cap)}</figcaption></figure>")
-    out.append("</body></html>")
-    return "\n".join(out)
-
-
-def manifest(rep: Report, root: Path) -> dict[str, Any]:
-    """Every figure (path, bytes) and table (data rows) of the report."""
-    figs, tables = {}, {}
-    for _h, blocks in rep.sections:
-        for kind, val in blocks:
-            if kind == "img":
-                figs[val[0]] = {"path": _rel(val[1], root), "bytes": Path(val[1]).stat().st_size}
-            elif kind == "table":
-                rows = [ln for ln in val[1][2:] if ln.startswith("|")]
-                tables[val[0]] = {"rows": len(rows)}
-    return {"figures": figs, "tables": tables}
-
-
-def _small_png(src: Path, dst: Path, max_px: int = 900, colors: int = 64) -> None:
-    """A downscaled, palette-quantized copy of a PNG (Pillow, a matplotlib dependency)."""
-    from PIL import Image
-
-    with Image.open(src) as im:
-        im = im.convert("RGB")
-        im.thumbnail((max_px, max_px))
-        im = im.quantize(colors=colors)
-        write_atomic(dst, lambda tmp: im.save(tmp, optimize=True))
-
-
-def _atomic(path: Path, text: str) -> None:
-    write_atomic(path, text)
-
-
 def write_report(out: Path, prof, markers: dict[str, Any], timings: dict[str, float],
                  command: str, executor: str, versions: dict[str, str], machine: str,
                  docs_copy: str | Path | None = None) -> dict[str, Any]:
@@ -513,21 +362,6 @@ def write_report(out: Path, prof, markers: dict[str, Any], timings: dict[str, fl
     if docs_copy:
         man["docs_copy"] = copy_for_docs(rep, docs_copy)
     return man
-
-
-def copy_for_docs(rep: Report, docs_copy: str | Path) -> str:
-    """``report.md`` with downscaled, palette-quantized PNGs under ``img/`` (small enough to
-    commit) in ``docs_copy``; returns that folder."""
-    dst = Path(docs_copy)
-    (dst / "img").mkdir(parents=True, exist_ok=True)
-    imap: dict[Path, str] = {}
-    for _h, blocks in rep.sections:
-        for kind, val in blocks:
-            if kind == "img":
-                _small_png(val[1], dst / "img" / f"{val[0]}.png")
-                imap[val[1]] = f"img/{val[0]}.png"
-    _atomic(dst / "report.md", render_markdown(rep, dst, imap))
-    return str(dst)
 
 
 __all__ = ["PAPER_REDUCTION_PCT", "Report", "render_html", "render_markdown", "write_report"]
