@@ -40,172 +40,24 @@ from typing import Any
 
 import yaml
 
-from dqjl_marl.config import ConfigError, config_dir, field_checker, from_mapping, read_yaml
+from dqjl_marl.config import ConfigError
 from dqjl_marl.config import to_dict as _to_dict
+from dqjl_marl.experiments.profiles import (  # noqa: F401 (re-exported)
+    CentralSpec,
+    EvalSpec,
+    LearnerSpec,
+    Profile,
+    SumoSpec,
+    SumoStudy,
+    _check_overrides,
+    load_profile,
+    profile_path,
+)
 from dqjl_marl.runs import find_runs, run_identity, write_atomic
 
 STAGES = ("train", "evaluate", "sumo", "report")
 BEST_TRAINED = "best_trained"
 """SUMO policy placeholder: the trained run with the highest mean MDP return in the evaluation."""
-
-
-# Profile schema ------------------------------------------------------------------------------
-def _check_overrides(obj: Any, field: str) -> None:
-    val = getattr(obj, field)
-    if not isinstance(val, dict) or not all(isinstance(k, str) for k in val):
-        raise ConfigError(
-            f"config key {field!r} = {val!r} is invalid; valid: a mapping of recipe keys to "
-            "values (e.g. {episodes: 300})"
-        )
-
-
-@dataclass(frozen=True)
-class CentralSpec:
-    """The centralized DQN family (``dqjl variants``)."""
-
-    recipe: str
-    """Recipe family: ``configs/train/<recipe>_<variant>.yaml`` (``fast`` or ``paper``)."""
-    variants: tuple[str, ...]
-    seeds: tuple[int, ...]
-    episodes: int | None
-    """Episodes per run (null: the recipe's)."""
-    overrides: Any
-    """Extra recipe overrides for every run (a mapping; ``{}`` for none)."""
-
-    def __post_init__(self) -> None:
-        from dqjl_marl.train.variants import VARIANTS
-
-        need = field_checker(self)
-        need(all(v in VARIANTS for v in self.variants), "variants",
-             f"a list of {', '.join(VARIANTS)}")
-        need(bool(self.seeds) or not self.variants, "seeds", "a non-empty list of ints")
-        need(self.episodes is None or self.episodes >= 1, "episodes", "null or >= 1")
-        _check_overrides(self, "overrides")
-
-
-@dataclass(frozen=True)
-class LearnerSpec:
-    """One decentralized (or any other) recipe trained by ``dqjl train``."""
-
-    recipe: str
-    """A shipped recipe name (``marl_iql``) or a recipe YAML path."""
-    seeds: tuple[int, ...]
-    overrides: Any
-    """``key=value`` overrides passed to ``dqjl train`` (a mapping; ``{}`` for none)."""
-
-    def __post_init__(self) -> None:
-        field_checker(self)(bool(self.seeds), "seeds", "a non-empty list of ints")
-        _check_overrides(self, "overrides")
-
-
-@dataclass(frozen=True)
-class EvalSpec:
-    """Policies evaluated in the MDP (``dqjl evaluate`` + ``dqjl compare``)."""
-
-    suite: str
-    scenarios_per_cell: int | None
-    """The first N scenarios of every cell of the suite (null: all)."""
-    policies: tuple[str, ...]
-    """Policy specs (``siren``, ``planner:n_samples=4,horizon=20``, ...); ``siren`` required."""
-    trained: bool
-    """Also evaluate every run of the train stage."""
-    shard_size: int
-    time_space_index: int | None
-    """Suite index of the time-space scenario (null: the first of the reference cell)."""
-
-    def __post_init__(self) -> None:
-        need = field_checker(self)
-        need("siren" in self.policies, "policies", "a list that contains siren (the baseline)")
-        from dqjl_marl.policies import REGISTRY  # light: the rule-based policies
-
-        unknown = [p for p in self.policies if p.partition(":")[0] not in REGISTRY]
-        need(not unknown, "policies",
-             f"registry names with options ({', '.join(sorted(REGISTRY))}); unknown: {unknown}")
-        need(self.scenarios_per_cell is None or self.scenarios_per_cell >= 1,
-             "scenarios_per_cell", "null or >= 1")
-        need(self.shard_size >= 1, "shard_size", ">= 1")
-
-
-@dataclass(frozen=True)
-class SumoStudy:
-    """One ``dqjl sensitivity`` study."""
-
-    name: str
-    systems: tuple[str, ...]
-    policy: str | None
-    """Policy of the RL systems: a registry name, a run folder, ``best_trained`` or null."""
-
-    def __post_init__(self) -> None:
-        from dqjl_marl.sumo.systems import SYSTEMS
-
-        need = field_checker(self)
-        need(bool(self.name) and "/" not in self.name, "name", "a folder name")
-        need(bool(self.systems) and all(s in SYSTEMS for s in self.systems), "systems",
-             f"a non-empty list of {', '.join(SYSTEMS)}")
-
-
-@dataclass(frozen=True)
-class SumoSpec:
-    suite: str
-    scenarios_per_cell: int | None
-    """The first N scenarios of every cell (null: all)."""
-    timeout_s: float
-    """Wall-clock limit of one SUMO episode [s]."""
-    studies: tuple[SumoStudy, ...]
-
-    def __post_init__(self) -> None:
-        need = field_checker(self)
-        need(self.scenarios_per_cell is None or self.scenarios_per_cell >= 1,
-             "scenarios_per_cell", "null or >= 1")
-        need(self.timeout_s > 0, "timeout_s", "> 0")
-        names = [s.name for s in self.studies]
-        need(len(set(names)) == len(names), "studies", "studies with distinct names")
-
-
-@dataclass(frozen=True)
-class Profile:
-    """A reproduction profile (``configs/reproduce/quick.yaml``)."""
-
-    name: str
-    description: str
-    expected_minutes: float
-    """The stated wall time of the whole run on the project's 2-core machine [min]."""
-    centralized: CentralSpec
-    decentralized: tuple[LearnerSpec, ...]
-    evaluate: EvalSpec
-    sumo: SumoSpec
-
-    def __post_init__(self) -> None:
-        field_checker(self)(self.expected_minutes > 0, "expected_minutes", "> 0")
-
-
-def profile_path(name_or_path: str | Path) -> Path:
-    text = str(name_or_path)
-    if text.endswith((".yaml", ".yml")) or "/" in text:
-        return Path(text)
-    path = config_dir() / "reproduce" / f"{text}.yaml"
-    if not path.is_file():
-        avail = sorted(p.stem for p in (config_dir() / "reproduce").glob("*.yaml"))
-        raise ConfigError(f"unknown profile {text!r}; available: {', '.join(avail)} (or a YAML"
-                          " path)")
-    return path
-
-
-def load_profile(name_or_path: str | Path) -> Profile:
-    """Load a profile strictly and check that its recipes and suites exist."""
-    from dqjl_marl.suites import load_suite
-    from dqjl_marl.train.config import recipe_path
-
-    path = profile_path(name_or_path)
-    prof = from_mapping(Profile, read_yaml(path), source=str(path))
-    for v in prof.centralized.variants:
-        recipe_path(f"{prof.centralized.recipe}_{v}")
-    for ls in prof.decentralized:
-        if not recipe_path(ls.recipe).is_file():
-            raise ConfigError(f"decentralized recipe {ls.recipe!r} (in {path}): file not found")
-    load_suite(prof.evaluate.suite)
-    load_suite(prof.sumo.suite)
-    return prof
 
 
 # Stage bookkeeping ---------------------------------------------------------------------------
