@@ -1,11 +1,17 @@
 """One transition of the DQJL MDP (docs/model.md §4), batched over ``(B, K)``.
 
 ``step(state, instructions, params)`` applies, in the order of docs/model.md §4: instructions,
-deceleration,
-kinematics (explicit Euler, optional IDM car-following), pull-over, departure, collision; then
-the EMV, the reward (docs/model.md §5), termination and truncation. No Python loop runs over
-vehicles or
-environments; random numbers come from the counter-based streams of :mod:`dqjl_marl.core.rng`.
+deceleration, kinematics (explicit Euler, optional IDM car-following), pull-over, departure,
+collision; then the EMV, the reward (docs/model.md §5), termination and truncation, one helper
+per part (``_instruct`` ... ``_outcome``), each with its single-env scalar path. No Python loop
+runs over vehicles or environments; random numbers come from the counter-based streams of
+:mod:`dqjl_marl.core.rng`. :func:`rollout_emv` completes the EMV's drive after an episode
+(docs/model.md §7) with the same dynamics.
+
+Why it is long: the transition and the completion of the EMV's drive share their private
+helpers (leaders, collisions, the frozen-row rules), and the completion's fast closed form is
+tested against stepping these same functions (``tests/core/test_fast_paths.py``); split in two
+modules they would import each other.
 """
 
 from __future__ import annotations

@@ -11,6 +11,9 @@
 matplotlib is imported inside the functions that need it, never at module import. Figures for
 files are built with :class:`matplotlib.figure.Figure` on the Agg canvas, so no pyplot state,
 display or ``plt.show()`` is involved; only :class:`HumanViewer` uses pyplot.
+
+Why it is long: the road strip, the viewer and the diagrams share the lane geometry and the
+colours of :func:`vehicle_status`, so each picture of an episode looks the same everywhere.
 """
 
 from __future__ import annotations
