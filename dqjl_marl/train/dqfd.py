@@ -267,9 +267,9 @@ class DQfDUpdater:
         cfg, dev = self.cfg, self.device
         b = {k: v.to(dev, non_blocking=True) for k, v in batch.items()}
         n = b["obs"].shape[0]
-        both = self.model(torch.cat([b["obs"], b["next_obs"]]))
-        q, q_next_online = both[:n], both[n:]
+        q = self.model(b["obs"])
         with torch.no_grad():
+            q_next_online = self.model(b["next_obs"])
             a_star = masked_values(q_next_online, b["next_mask"]).argmax(dim=1, keepdim=True)
             q_next = self.target(b["next_obs"]).gather(1, a_star).squeeze(1)
             y = b["return"] * cfg.reward_scale + b["discount"] * (1 - b["terminated"]) * q_next

@@ -7,12 +7,13 @@ has to learn the same geometric rule once per slot position; these networks shar
 the Q-value of "instruct row ``i``" is a function of row ``i`` and of the other rows as a set.
 
 - :class:`RelationQNetwork` (``network: relation``): a relation network. For every ordered pair
-  ``(i, j)`` a shared MLP sees both rows plus their bumper gaps in metres (front of one minus
-  rear of the other, both ways) and whether they share a lane; the pair codes are max- and
-  mean-pooled over ``j`` (masked to vehicles on the segment), joined with row ``i``'s own code,
-  and a shared head gives ``Q(s, i)``. ``Q(s, nobody)`` comes from the pooled row codes. Sharp
-  conditions such as "every lane-1 vehicle behind ``i``'s rear has stopped" are a max over
-  pairs, which this form computes directly.
+  ``(i, j)`` a shared layer sees both rows plus their bumper gaps in metres (rear of one minus
+  front of the other, both ways), whether they share a lane and whether ``j`` lies entirely
+  ahead of or entirely behind ``i`` (with the collision distance ``d`` as the tolerance); the
+  pair codes are max- and mean-pooled over ``j`` (masked to vehicles on the segment), joined
+  with row ``i``'s own code, and a shared head gives ``Q(s, i)``. ``Q(s, nobody)`` comes from
+  the pooled row codes. Sharp conditions such as "every lane-1 vehicle behind ``i``'s rear has
+  stopped" are a max over pairs, which this form computes directly.
 - :class:`AttentionQNetwork` (``network: attention``): rows embedded by a shared MLP, then
   ``n_layers`` Transformer encoder layers with the padding masked out; same heads.
 
@@ -30,8 +31,9 @@ from torch import nn
 from dqjl_marl.core.params import Params
 from dqjl_marl.train.networks import feature_scales
 
-GAP_SCALE = 10.0
-"""Metres per unit of the pairwise gap features (``d = 0.2 m`` becomes 0.02)."""
+GAP_SCALE = 2.0
+"""Metres per unit of the pairwise gap features (clamped to +-10 units, i.e. +-20 m: farther
+vehicles do not interact within a decision; ``d = 0.2 m`` becomes 0.1)."""
 
 
 def _block(n_in: int, n_out: int) -> nn.Sequential:
@@ -41,7 +43,7 @@ def _block(n_in: int, n_out: int) -> nn.Sequential:
 class _SetQBase(nn.Module):
     """Shared input normalisation and the two heads (per-row Q and "nobody" Q)."""
 
-    ROW_DIM = 8  # the 6 normalised features, the rear position / L, the on-segment flag
+    ROW_DIM = 9  # the 6 normalised features, rear / L, the on-segment flag, the stopped flag
 
     def __init__(self, params: Params, embed_dim: int) -> None:
         super().__init__()
@@ -49,6 +51,7 @@ class _SetQBase(nn.Module):
         self.n_actions = params.n_actions
         self.register_buffer("scale", feature_scales(params))
         self.register_buffer("road_length", torch.tensor(float(params.road_length)))
+        self.safety_gap = float(params.safety_gap)
         self.row_head = nn.Sequential(_block(embed_dim, embed_dim), nn.Linear(embed_dim, 1))
         self.none_head = nn.Sequential(_block(2 * embed_dim, embed_dim), nn.Linear(embed_dim, 1))
 
@@ -56,8 +59,10 @@ class _SetQBase(nn.Module):
         """``(..., K, ROW_DIM)`` normalised rows and the ``(..., K)`` on-segment mask."""
         active = obs.abs().sum(-1) > 0
         rear = (obs[..., 0] - obs[..., 5]) / self.road_length
+        stopped = active & (obs[..., 2] <= 0)
         feats = torch.cat(
-            [obs / self.scale, rear.unsqueeze(-1), active.unsqueeze(-1).to(obs.dtype)], dim=-1
+            [obs / self.scale, rear.unsqueeze(-1), active.unsqueeze(-1).to(obs.dtype),
+             stopped.unsqueeze(-1).to(obs.dtype)], dim=-1
         )
         return feats, active
 
@@ -89,7 +94,7 @@ class RelationQNetwork(_SetQBase):
         # row and broadcast, so only the 3 gap features cost K x K work before the ReLU.
         self.pair_i = nn.Linear(r, p)
         self.pair_j = nn.Linear(r, p, bias=False)
-        self.pair_g = nn.Linear(3, p, bias=False)
+        self.pair_g = nn.Linear(5, p, bias=False)
         self.mix = nn.Sequential(_block(e + 2 * p, e), _block(e, e))
 
     def forward(self, obs: torch.Tensor) -> torch.Tensor:
@@ -103,7 +108,13 @@ class RelationQNetwork(_SetQBase):
         gap_ij = (x.unsqueeze(1) - length.unsqueeze(1) - x.unsqueeze(2)) / GAP_SCALE
         gap_ji = (x.unsqueeze(2) - length.unsqueeze(2) - x.unsqueeze(1)) / GAP_SCALE
         same = (lane.unsqueeze(1) == lane.unsqueeze(2)).to(obs.dtype)
-        g = torch.stack([gap_ij.clamp(-5, 5), gap_ji.clamp(-5, 5), same], dim=-1)
+        # Which side of i the vehicle j is on, with the collision distance d as the tolerance:
+        # entirely ahead, entirely behind (else their spans overlap within d).
+        d = self.safety_gap / GAP_SCALE
+        ahead, behind = (gap_ij >= d).to(obs.dtype), (gap_ji >= d).to(obs.dtype)
+        g = torch.stack(
+            [gap_ij.clamp(-10, 10), gap_ji.clamp(-10, 10), same, ahead, behind], dim=-1
+        )
         codes = torch.relu(
             self.pair_i(feats).unsqueeze(2) + self.pair_j(feats).unsqueeze(1) + self.pair_g(g)
         )  # (N, K_i, K_j, P)
