@@ -163,7 +163,7 @@ def group_runs(runs: Sequence[Run]) -> dict[str, list[Run]]:
 def nan_running_mean(x: np.ndarray, window: int) -> np.ndarray:
     """Running mean over the last ``window`` entries ignoring NaN (NaN while none is finite).
 
-    ``train.plots.running_mean`` is the NaN-free version; clear time is NaN for collided
+    ``report.curves.running_mean`` is the NaN-free version; clear time is NaN for collided
     episodes, so it needs this one."""
     x = np.asarray(x, dtype=float)
     ok = np.isfinite(x)
@@ -212,7 +212,7 @@ def curve_band(curves: Sequence[tuple[np.ndarray, np.ndarray]], points: int = 20
 def learning_curves(groups: dict[str, list[Run]], window: int = 100, points: int = 200
                     ) -> dict[str, dict[str, dict[str, dict[str, np.ndarray] | None]]]:
     """``{axis: {label: {metric: band}}}`` for axis ``env_steps`` and ``wall_s``."""
-    from dqjl_marl.train.plots import running_mean
+    from dqjl_marl.report.curves import running_mean
 
     out: dict[str, dict[str, Any]] = {"env_steps": {}, "wall_s": {}}
     for label, runs in groups.items():

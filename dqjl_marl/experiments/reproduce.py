@@ -165,30 +165,10 @@ def stage_train(ctx: Context) -> dict[str, Any]:
 
 
 def _learner_curves(run_dirs: list[str], path: Path, window: int = 100) -> None:
-    """Running-mean training return of every learner run (from its ``metrics.csv``)."""
-    import numpy as np
-    from matplotlib.figure import Figure
+    """Running-mean training return of every learner run (:func:`report.curves.runs_curves`)."""
+    from dqjl_marl.report.curves import runs_curves
 
-    from dqjl_marl.train.plots import read_episodes, running_mean
-
-    fig = Figure(figsize=(7, 4), dpi=100, layout="constrained")
-    ax = fig.subplots()
-    drawn = 0
-    for k, r in enumerate(run_dirs):
-        try:
-            ep = read_episodes(Path(r) / "metrics.csv")
-            y = running_mean(np.asarray(ep["return"], dtype=float), window)
-        except Exception:  # a recipe family that logs differently: leave it out of the figure
-            continue
-        ax.plot(np.arange(1, len(y) + 1), y, color=f"C{k}", label=Path(r).name)
-        drawn += 1
-    ax.set_xlabel("episode")
-    ax.set_ylabel(f"return (running mean of {window})")
-    ax.set_title("decentralized learners", fontsize=9)
-    ax.grid(alpha=0.3)
-    if drawn:
-        ax.legend(fontsize=7, loc="lower right")
-    fig.savefig(path)
+    runs_curves(run_dirs, path, window)
 
 
 # Stage: evaluate ------------------------------------------------------------------------------

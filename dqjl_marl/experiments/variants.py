@@ -102,17 +102,12 @@ def _fmt(m: float, ci: float, d: int = 1) -> str:
 def summarize_comparison(out: Path, recipe: str, variants: list[str], seeds: list[int],
                          window: int = 100) -> dict[str, Any]:
     """Figure, Markdown/CSV table and summary.json from the finished run folders in ``out``."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    from dqjl_marl.train.plots import running_mean
+    from dqjl_marl.report.curves import running_mean, variant_curves
 
     variants = [v for v in VARIANTS if v in variants]  # figure/table order
     rows: list[dict[str, Any]] = []
     baselines: dict[str, dict[str, Any]] = {}
-    fig, ax = plt.subplots(figsize=(7, 4), dpi=100)
+    bands: list[dict[str, Any]] = []
     for k, v in enumerate(variants):
         found = [r for r in runs.find_runs(out) if r.parent == out
                  and (ident := runs.run_identity(r))["algorithm"] == v and ident["seed"] in seeds]
@@ -131,12 +126,9 @@ def summarize_comparison(out: Path, recipe: str, variants: list[str], seeds: lis
                 for name, stats in e["policies"].items():
                     if name != e["model"]:
                         baselines.setdefault(name, stats)
-        n = min(len(c) for c in curves)
-        c = np.stack([c[:n] for c in curves])
-        x = np.arange(1, n + 1)
         seeds_txt = f"{len(found)} seed" + ("s" if len(found) > 1 else "")
-        ax.plot(x, c.mean(0), color=f"C{k}", label=f"{VARIANTS[v].label} ({seeds_txt})")
-        ax.fill_between(x, c.min(0), c.max(0), color=f"C{k}", alpha=0.2, lw=0)
+        bands.append({"color": f"C{k}", "label": f"{VARIANTS[v].label} ({seeds_txt})",
+                      "curves": curves})
         row: dict[str, Any] = {"variant": v, "label": VARIANTS[v].label, "seeds": len(found),
                                "wall_s_mean": float(np.mean(walls))}
         row["train_last100"] = _ci(train_scores)
@@ -147,18 +139,8 @@ def summarize_comparison(out: Path, recipe: str, variants: list[str], seeds: lis
             else:
                 row[f"eval_{key}"] = _ci(vals) if vals else (math.nan, math.nan)
         rows.append(row)
-    ax.set_xlabel("episode")
-    ax.set_ylabel(f"return (running mean of {window})")
-    ax.set_title(f"{recipe} recipe: mean over seeds, band = min..max", fontsize=9)
-    ax.axhline(-250, color="0.5", ls=":", lw=1, label="paper: DDQN/Dueling ≈ -250")
-    if "none" in baselines:
-        ax.axhline(baselines["none"]["return"]["mean"], color="k", ls="--", lw=1,
-                   label="never instruct (none), held-out mean")
-    ax.legend(fontsize=8, loc="lower right")
-    ax.grid(alpha=0.3)
-    fig.tight_layout()
-    runs.write_atomic(out / "comparison.png", fig.savefig)
-    plt.close(fig)
+    variant_curves(bands, out / "comparison.png", recipe, window,
+                   baselines["none"]["return"]["mean"] if "none" in baselines else None)
 
     head = ("| variant | seeds | final eval return | clear time [s] | EMV passing time [s] | "
             "collision rate | last-100 training score | wall [s] |")

@@ -8,23 +8,18 @@ from typing import Any
 
 import numpy as np
 
-from dqjl_marl.runs import write_atomic
+from dqjl_marl.report import style
 
 
 def plot_sensitivity(per_cell: dict[str, dict[str, Any]], path: Path) -> None:
     """EMV passing time against spacing, one line per background speed, one panel per system."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
     systems = list(per_cell)
     if not systems:
         return
-    fig, axes = plt.subplots(1, len(systems), figsize=(3.6 * len(systems), 3.4), sharey=True,
-                             squeeze=False)
+    fig, axes = style.new_figure((3.6 * len(systems), 3.4), 100, 1, len(systems), sharey=True,
+                                 squeeze=False)
     speeds = sorted({c["v_b"] for s in systems for c in per_cell[s].values()})
-    cmap = plt.get_cmap("viridis")
+    cmap = style.colormap("viridis")
     for ax, s in zip(axes[0], systems, strict=True):
         for j, vb in enumerate(speeds):
             cs = sorted((c for c in per_cell[s].values() if c["v_b"] == vb),
@@ -37,27 +32,20 @@ def plot_sensitivity(per_cell: dict[str, dict[str, Any]], path: Path) -> None:
             ax.fill_between(x, y - e, y + e, color=col, alpha=0.15)
         ax.set_title(s)
         ax.set_xlabel("spacing [m/veh]")
-        ax.grid(alpha=0.3)
+        style.grid(ax)
     axes[0][0].set_ylabel("EMV passing time [s]")
     axes[0][-1].legend(title="v_b", fontsize=7, title_fontsize=7)
-    fig.tight_layout()
-    write_atomic(path, lambda tmp: fig.savefig(tmp, dpi=120), mkdir=False)
-    plt.close(fig)
+    style.save(fig, path, dpi=120)
 
 
 def plot_heatmap(reductions: dict[str, dict[str, Any]], path: Path) -> None:
     """Reduction [%] of EMV passing time against siren per (spacing, v_b) cell, with 95% CIs."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
     # "none" (nobody yields) dwarfs every other colour scale; show it only when it is alone.
     systems = [s for s in reductions if s != "none"] or list(reductions)
     cells = [c for c in reductions[systems[0]].values() if "spacing" in c]
     sps = sorted({c["spacing"] for c in cells})
     vbs = sorted({c["v_b"] for c in cells})
-    fig, axes = plt.subplots(1, len(systems), figsize=(4.6 * len(systems), 4.0), squeeze=False)
+    fig, axes = style.new_figure((4.6 * len(systems), 4.0), 100, 1, len(systems), squeeze=False)
     for ax, s in zip(axes[0], systems, strict=True):
         lim = max([abs(c["reduction_pct"]) for c in reductions[s].values()
                    if "spacing" in c and np.isfinite(c["reduction_pct"])] or [1.0])
@@ -79,6 +67,4 @@ def plot_heatmap(reductions: dict[str, dict[str, Any]], path: Path) -> None:
         ax.set_ylabel("v_b [m/s]")
         ax.set_title(f"{s}: reduction vs siren [%]", fontsize=9)
         fig.colorbar(im, ax=ax, shrink=0.8)
-    fig.tight_layout()
-    write_atomic(path, lambda tmp: fig.savefig(tmp, dpi=120), mkdir=False)
-    plt.close(fig)
+    style.save(fig, path, dpi=120)
