@@ -234,7 +234,7 @@ def _markdown(s: dict[str, Any]) -> str:
               "| system | reduction [%] |", "|---|---|"]
     for name, r in s["reduction_vs_siren"].items():
         a = r["all"]
-        lines.append(f"| {name} | {a['reduction_pct']:.2f} ± {a['ci95']:.2f} (n={a['n']}) |")
+        lines.append(f"| {name} | {format_mean_ci(a['reduction_pct'], a['ci95'], n=a['n'])} |")
     ref = s["reference_cell"]
     lines += ["", f"## Reference cell: v_b = {ref['cell']['v_b']} m/s, "
               f"{ref['cell']['spacing']} m/veh (the paper: {ref['cell']['paper_reduction_pct']}%"
@@ -242,8 +242,7 @@ def _markdown(s: dict[str, Any]) -> str:
               "| system | EMV passing time [s] | reduction vs siren [%] |", "|---|---|---|"]
     for name, pt in ref["passing_time"].items():
         red = ref["reduction_vs_siren"].get(name)
-        red_s = (f"{red['reduction_pct']:.2f} ± {red['ci95']:.2f}" if red and
-                 np.isfinite(red["reduction_pct"]) else "-")
+        red_s = format_mean_ci(red["reduction_pct"], red["ci95"]) if red else "-"
         lines.append(f"| {name} | {_fmt(pt)} | {red_s} |")
     if s.get("mdp_vs_sumo"):
         lines += ["", "## MDP (core) against SUMO on the same scenarios", "",
