@@ -158,6 +158,10 @@ def load_config(name_or_path: str | Path, overrides: dict[str, Any] | None = Non
         from dqjl_marl.train.dqfd import load_dqfd_config
 
         return load_dqfd_config(path, overrides, data=data)
+    if data.get("algorithm") == "marl_dqfd":
+        from dqjl_marl.train.marl_dqfd import load_marl_dqfd_config
+
+        return load_marl_dqfd_config(path, overrides, data=data)
     cfg = from_mapping(TrainConfig, data, source=str(path))
     if overrides:
         cfg = override(cfg, overrides, source="command-line overrides")
@@ -178,6 +182,10 @@ def trainer_module(data: Mapping[str, Any]):
         from dqjl_marl.train import dqfd
 
         return dqfd
+    if isinstance(data, Mapping) and data.get("algorithm") == "marl_dqfd":
+        from dqjl_marl.train import marl_dqfd
+
+        return marl_dqfd
     from dqjl_marl.train import central_dqn
 
     return central_dqn

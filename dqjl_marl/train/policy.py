@@ -65,6 +65,10 @@ def load_policy(run_dir: str | Path, checkpoint: str = "best") -> Policy:
         from dqjl_marl.train.marl import load_marl_policy
 
         return load_marl_policy(run_dir, checkpoint)
+    if cfg_file.is_file() and read_yaml(cfg_file).get("algorithm") == "marl_dqfd":
+        from dqjl_marl.train.marl_dqfd import load_policy as load_marl_dqfd_policy
+
+        return load_marl_dqfd_policy(run_dir, checkpoint)
     if cfg_file.is_file() and read_yaml(cfg_file).get("algorithm") == "dqfd":
         from dqjl_marl.train.dqfd import load_model as load_dqfd_model
 

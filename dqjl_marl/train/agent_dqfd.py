@@ -1,0 +1,157 @@
+"""The ingredients of the decentralized learning recipe (:mod:`dqjl_marl.train.marl_dqfd`): the
+demonstrator's per-agent labels, safe exploration, the per-agent margin loss, the per-agent
+n-step Double-DQN targets on the team reward and the updater that combines them. Each is checked
+against a hand computation in ``tests/train/test_marl_dqfd.py``."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+import torch
+from torch import nn
+
+from dqjl_marl import core
+from dqjl_marl.core.params import Params
+from dqjl_marl.policies.safe_sequential import safe_instructions
+from dqjl_marl.train.agent_networks import greedy_yields, make_agent_network
+
+EXPLORE_SETS = ("safe", "valid")
+
+
+def make_network(cfg: Any, params: Params) -> nn.Module:
+    """The recipe's shared per-agent network ``(..., K, 6) -> (..., K, 2)``."""
+    return make_agent_network(params, cfg.network, cfg.embed_dim, cfg.hidden)
+
+
+def live_agents(state: core.State) -> np.ndarray:
+    """``(B, K)`` agents acting in ``state``: connected real vehicles on the segment (the env's
+    ``("vehicle", "mask")`` of a row in progress)."""
+    return state.real & state.connected & ~state.departed
+
+
+def expert_yields(state: core.State, params: Params) -> np.ndarray:
+    """``(B, K)`` the demonstrator's per-agent labels: ``safe_instructions`` of the state,
+    restricted to the agents that may yield."""
+    return safe_instructions(state, params) & core.observation.instructable(state)
+
+
+def exploratory_yields(
+    kind: str, can: np.ndarray, expert: np.ndarray, rng: np.random.Generator
+) -> np.ndarray:
+    """``(B, K)`` an exploring agent's action: continue or yield with probability 1/2 each,
+    where yield is allowed by ``kind``: ``safe``, only where the demonstrator instructs the agent
+    (``expert``); ``valid``, wherever the agent may yield (``can``). Elsewhere continue."""
+    if kind == "safe":
+        allowed = expert & can
+    elif kind == "valid":
+        allowed = can
+    else:
+        raise ValueError(f"explore {kind!r} is invalid; valid: {', '.join(EXPLORE_SETS)}")
+    return allowed & (rng.random(can.shape) < 0.5)
+
+
+def agent_margin_loss(q: torch.Tensor, can: torch.Tensor, expert: torch.Tensor, margin: float):
+    """``(..., K)`` DQfD's large-margin loss per agent over its valid actions:
+    ``max_a [Q(a) + m 1(a != a_E)] - Q(a_E)``. With two actions it is
+    ``relu(Q(other) + m - Q(a_E))`` where the agent may yield, and 0 where only continue is
+    valid (then ``a_E`` is continue)."""
+    e = expert.long().unsqueeze(-1)
+    q_e = q.gather(-1, e).squeeze(-1)
+    q_o = q.gather(-1, 1 - e).squeeze(-1)
+    return torch.where(can, torch.relu(q_o + margin - q_e), torch.zeros_like(q_e))
+
+
+def masked_mean(x: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
+    m = mask.to(x.dtype)
+    return (x * m).sum() / m.sum().clamp(min=1.0)
+
+
+def td_targets(
+    q_next_online: torch.Tensor, q_next_target: torch.Tensor, batch: dict[str, torch.Tensor],
+    reward_scale: float,
+) -> torch.Tensor:
+    """``(N, K)`` per-agent n-step Double-DQN targets (see
+    :mod:`~dqjl_marl.train.agent_replay`): ``R + gamma^L (1 - term) B_i`` with ``B_i`` agent
+    ``i``'s target-network value of its online-greedy action where it acts at the bootstrap
+    step, else the mean of that over the agents acting there (the team's value)."""
+    a_star = greedy_yields(q_next_online, batch["next_can"]).long().unsqueeze(-1)
+    v = q_next_target.gather(-1, a_star).squeeze(-1)  # (N, K)
+    live = batch["next_live"]
+    m = live.to(v.dtype)
+    team = (v * m).sum(-1) / m.sum(-1).clamp(min=1.0)
+    boot = torch.where(live, v, team.unsqueeze(-1))
+    base = batch["return"] * reward_scale
+    cont = batch["discount"] * (1.0 - batch["terminated"])
+    return base.unsqueeze(-1) + cont.unsqueeze(-1) * boot
+
+
+class AgentDQfDUpdater:
+    """Per-agent n-step Double-DQN TD loss (Huber, over the acting agents) + the margin loss;
+    Adam; hard target updates every ``target_update`` gradient steps."""
+
+    def __init__(self, model: nn.Module, cfg: Any, params: Params,
+                 device: torch.device) -> None:
+        self.cfg, self.device, self.model = cfg, device, model
+        self.target = make_network(cfg, params).to(device)
+        self.target.load_state_dict(model.state_dict())
+        self.target.requires_grad_(False)
+        self.optimizer = torch.optim.Adam(model.parameters(), lr=cfg.lr)
+        self.n_updates = 0
+        self.last = {"td": 0.0, "margin": 0.0}
+
+    def update(self, batch: dict[str, torch.Tensor], n_demo: int,
+               agent_weight: float = 0.0) -> float:
+        """One gradient step on ``batch`` whose last ``n_demo`` rows are demonstrations; the
+        margin loss weighs ``margin_weight`` on those and ``agent_weight`` (DAgger) on the
+        others."""
+        cfg, dev = self.cfg, self.device
+        b = {k: v.to(dev, non_blocking=True) for k, v in batch.items()}
+        n = b["obs"].shape[0]
+        q = self.model(b["obs"])
+        with torch.no_grad():
+            y = td_targets(self.model(b["next_obs"]), self.target(b["next_obs"]), b,
+                           cfg.reward_scale)
+        q_a = q.gather(-1, b["action"].long().unsqueeze(-1)).squeeze(-1)
+        live = b["live"]
+        td = masked_mean(nn.functional.smooth_l1_loss(q_a, y, reduction="none"), live)
+        loss = td
+        m = torch.zeros((), device=dev)
+        is_demo = torch.zeros(n, dtype=torch.bool, device=dev)
+        is_demo[n - n_demo:] = n_demo > 0
+        w_demo = cfg.margin_weight if n_demo > 0 else 0.0
+        if agent_weight > 0 or w_demo > 0:
+            per = agent_margin_loss(q, b["can"], b["expert"], cfg.margin)
+            sel = live & b["can"]
+            parts = []
+            if w_demo > 0:
+                parts.append(w_demo * masked_mean(per, sel & is_demo[:, None]))
+            if agent_weight > 0 and n_demo < n:
+                parts.append(agent_weight * masked_mean(per, sel & ~is_demo[:, None]))
+            m = sum(parts)
+            loss = loss + m
+        if not torch.isfinite(loss):
+            raise FloatingPointError(
+                f"non-finite training loss {loss.item()} at update {self.n_updates}; lower lr "
+                f"(= {cfg.lr}) or set grad_clip"
+            )
+        self.optimizer.zero_grad(set_to_none=True)
+        loss.backward()
+        if cfg.grad_clip is not None:
+            nn.utils.clip_grad_norm_(self.model.parameters(), cfg.grad_clip)
+        self.optimizer.step()
+        self.n_updates += 1
+        if self.n_updates % cfg.target_update == 0:
+            self.target.load_state_dict(self.model.state_dict())
+        self.last = {"td": float(td.detach()), "margin": float(m.detach())}
+        return float(loss.detach())
+
+    def state_dict(self) -> dict[str, Any]:
+        return {"target": self.target.state_dict(), "optimizer": self.optimizer.state_dict(),
+                "n_updates": self.n_updates}
+
+    def load_state_dict(self, sd: dict[str, Any]) -> None:
+        self.target.load_state_dict(sd["target"])
+        self.optimizer.load_state_dict(sd["optimizer"])
+        self.n_updates = int(sd["n_updates"])
+

@@ -1,0 +1,460 @@
+"""The project's decentralized learning recipe: independent n-step Double Q-learning from
+demonstrations with one shared per-agent network, on the batched multi-agent TorchRL env.
+
+Every vehicle is an agent of :class:`dqjl_marl.envs.DQJLMultiAgentEnv` (``observation="global"``,
+``reward="team"``, ``num_envs`` rows stepped as one core batch). One network, shared by all
+agents (:mod:`dqjl_marl.train.agent_networks`), gives each agent its two values
+``Q_i(continue), Q_i(yield)`` from its own observation; each agent acts on its own values. The
+ingredients of the learning issue that carry over, each one a recipe key
+(``configs/train/best_marl.yaml``) so that an ablation can remove it:
+
+1. **Vectorised collection** (``num_envs``): the batched env.
+2. **Multi-step targets** (``n_step``): per-agent n-step Double-DQN targets on the team reward
+   (:class:`~dqjl_marl.train.agent_replay.AgentReplay`; an agent that departed bootstraps from
+   the team's value).
+3. **Safe exploration** (``explore``): an exploring agent draws uniformly among continue and,
+   with ``safe``, yield only where ``safe_instructions`` would instruct it (``valid``: wherever
+   its action mask allows a yield); epsilon per agent.
+4. **Demonstrations** (``demo_transitions``, ``demo_ratio``, ``margin``, ``margin_weight``,
+   ``pretrain_updates``): a fixed replay of ``safe_sequential`` episodes in every batch, with the
+   per-agent large-margin loss (Hester et al. 2018) ``max_a [Q_i(a) + m 1(a != a_E)] - Q_i(a_E)``
+   over the agent's valid actions, and a pre-training phase on the demonstrations alone.
+5. **DAgger labels** (``dagger_weight`` -> 0 over ``dagger_steps``): the same margin loss on the
+   agent's own transitions, labelled with ``safe_instructions`` of the visited states.
+6. **A network that fits the observation** (``network``): the relation network over vehicle
+   rows, or a flat MLP over one agent's global observation.
+
+At evaluation only the network acts (:class:`~dqjl_marl.train.agent_networks.AgentQPolicy`:
+every live agent yields iff ``Q(yield) > Q(continue)``, masked by its action mask): no
+demonstrator, label, shield or exploration. Rewards are multiplied by ``reward_scale`` inside
+the learner only (the logged returns are the env's). The run folder, loop, logger, checkpoints
+and resume are the centralized trainer's (:mod:`dqjl_marl.train.central_dqn`).
+"""
+
+from __future__ import annotations
+
+import collections
+import json
+import math
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Literal
+
+import numpy as np
+import torch
+
+from dqjl_marl import core
+from dqjl_marl.config import ConfigError, field_checker, from_mapping, override, read_yaml, to_dict
+from dqjl_marl.train import central_dqn as cdqn
+from dqjl_marl.train import checkpoint as ckpt
+from dqjl_marl.train.agent_dqfd import (
+    AgentDQfDUpdater,
+    expert_yields,
+    exploratory_yields,
+    live_agents,
+    make_network,
+)
+from dqjl_marl.train.agent_networks import AgentQPolicy, greedy_yields
+from dqjl_marl.train.agent_replay import AgentReplay
+from dqjl_marl.train.config import check_env_overrides
+from dqjl_marl.train.dqfd import linear
+
+ALGORITHM = "marl_dqfd"
+GROUP = "vehicle"
+
+
+@dataclass(frozen=True)
+class MarlDQfDConfig:
+    """The decentralized learning recipe (see ``configs/train/best_marl.yaml``)."""
+
+    recipe: str
+    algorithm: Literal["marl_dqfd"]
+    scenario: str
+    env_overrides: Any
+    seed: int
+    episodes: int
+    num_envs: int
+    network: Literal["relation", "mlp"]
+    embed_dim: int
+    hidden: tuple[int, ...]
+    n_step: int
+    gamma: float
+    reward_scale: float
+    lr: float
+    batch_size: int
+    buffer_size: int
+    learning_starts: int
+    updates_per_step: int
+    target_update: int
+    grad_clip: float | None
+    demo_policy: Literal["safe_sequential", "none"]
+    demo_transitions: int
+    demo_ratio: float
+    margin: float
+    margin_weight: float
+    pretrain_updates: int
+    dagger_weight: float
+    dagger_steps: int
+    explore: Literal["safe", "valid"]
+    eps_start: float
+    eps_end: float
+    eps_steps: int
+    eval_suite: str
+    eval_episodes: int
+    checkpoint_every: int
+    best_window: int
+    loss_log_every: int
+    threads: int
+    device: str
+    logger: Literal["csv", "tensorboard"]
+    out_dir: str
+    progress: bool
+
+    @property
+    def variant(self) -> str:
+        """Name in run folders and tables."""
+        return ALGORITHM
+
+    def __post_init__(self) -> None:
+        need = field_checker(self)
+        check_env_overrides(self.env_overrides)
+        need(self.seed >= 0, "seed", "an integer >= 0")
+        need(self.episodes >= 1, "episodes", ">= 1")
+        need(self.num_envs >= 1, "num_envs", ">= 1")
+        need(self.embed_dim >= 4, "embed_dim", ">= 4")
+        need(len(self.hidden) >= 1 and min(self.hidden) >= 1, "hidden", "non-empty, sizes >= 1")
+        need(self.n_step >= 1, "n_step", ">= 1")
+        need(0.0 <= self.gamma <= 1.0, "gamma", "in [0, 1]")
+        need(0.0 < self.reward_scale < math.inf, "reward_scale", "> 0 and finite")
+        need(0.0 < self.lr < math.inf, "lr", "> 0 and finite")
+        need(self.batch_size >= 2, "batch_size", ">= 2")
+        need(self.buffer_size >= self.num_envs, "buffer_size", ">= num_envs")
+        need(self.learning_starts >= 0, "learning_starts", ">= 0")
+        need(self.updates_per_step >= 0, "updates_per_step", ">= 0")
+        need(self.target_update >= 1, "target_update", ">= 1")
+        need(self.grad_clip is None or 0 < self.grad_clip < math.inf, "grad_clip",
+             "null or > 0")
+        need(self.demo_transitions >= 0, "demo_transitions", ">= 0")
+        need(0.0 <= self.demo_ratio < 1.0, "demo_ratio", "in [0, 1)")
+        need(self.demo_policy != "none" or self.demo_transitions == 0, "demo_transitions",
+             "0 when demo_policy is none")
+        need(self.demo_transitions > 0 or self.demo_ratio == 0.0, "demo_ratio",
+             "0 when there are no demonstrations (demo_transitions: 0)")
+        need(self.demo_transitions > 0 or self.pretrain_updates == 0, "pretrain_updates",
+             "0 when there are no demonstrations")
+        need(0.0 <= self.margin < math.inf, "margin", ">= 0 and finite")
+        need(0.0 <= self.margin_weight < math.inf, "margin_weight", ">= 0 and finite")
+        need(self.pretrain_updates >= 0, "pretrain_updates", ">= 0")
+        need(0.0 <= self.dagger_weight < math.inf, "dagger_weight", ">= 0 and finite")
+        need(self.demo_policy != "none" or self.dagger_weight == 0.0, "dagger_weight",
+             "0 when demo_policy is none")
+        need(self.demo_policy != "none" or self.explore != "safe", "explore",
+             "valid when demo_policy is none (safe exploration asks safe_sequential)")
+        need(self.dagger_steps >= 1, "dagger_steps", ">= 1")
+        need(0.0 <= self.eps_start <= 1.0, "eps_start", "in [0, 1]")
+        need(0.0 <= self.eps_end <= 1.0, "eps_end", "in [0, 1]")
+        need(self.eps_steps >= 1, "eps_steps", ">= 1")
+        need(self.eval_episodes >= 0, "eval_episodes", ">= 0")
+        need(self.checkpoint_every >= 1, "checkpoint_every", ">= 1")
+        need(self.best_window >= 1, "best_window", ">= 1")
+        need(self.loss_log_every >= 1, "loss_log_every", ">= 1")
+        need(self.threads >= 1, "threads", ">= 1")
+        need(self.device == "cpu" or self.device.startswith("cuda"), "device",
+             "cpu or cuda[:N]")
+        need(bool(self.out_dir), "out_dir", "a non-empty path")
+
+
+def is_marl_dqfd_mapping(data: Any) -> bool:
+    """Whether a recipe or run config mapping belongs to this trainer."""
+    return isinstance(data, dict) and data.get("algorithm") == ALGORITHM
+
+
+def load_marl_dqfd_config(path: Path, overrides: dict[str, Any] | None = None, data=None):
+    data = read_yaml(path) if data is None else data
+    cfg = from_mapping(MarlDQfDConfig, data, source=str(path))
+    if overrides:
+        cfg = override(cfg, overrides, source="command-line overrides")
+    return cfg
+
+
+
+# The trainer ----------------------------------------------------------------------------------
+class MarlDQfDTrainer(cdqn.CentralDQNTrainer):
+    """Train the decentralized learning recipe (see the module docstring); the run folder,
+    loop, logger and checkpoint writer are the centralized trainer's.
+
+    Args:
+        cfg: the recipe.
+        run_dir: the run folder; ``None`` picks :func:`~central_dqn.default_run_dir`.
+        resume: continue from ``run_dir/checkpoints/last.pt``.
+    """
+
+    CHECKPOINT_FORMAT = "dqjl-marl-dqfd/1"
+
+    def __init__(self, cfg: MarlDQfDConfig, run_dir: Path | None = None, resume: bool = False):
+        from dqjl_marl.envs.torchrl_marl import DQJLMultiAgentEnv
+
+        self.cfg = cfg
+        torch.set_num_threads(cfg.threads)
+        torch.manual_seed(cfg.seed)
+        self.device = torch.device(cfg.device)
+
+        # env: the batched multi-agent TorchRL env, episode keys from the trainer's generator
+        self.params = cdqn.scenario_params(cfg.scenario, cfg.env_overrides)
+        self.env = DQJLMultiAgentEnv(self.params, batch_size=cfg.num_envs, seed=cfg.seed,
+                                     observation="global", reward="team")
+        self.reset_rng = np.random.default_rng([cfg.seed, 0])
+        self.env._rng = self.reset_rng
+        self.td = None  # the env's current tensordict
+
+        # model and loss --------------------------------------------------------------------
+        self.model = make_network(cfg, self.params).to(self.device)
+        self.updater = AgentDQfDUpdater(self.model, cfg, self.params, self.device)
+
+        # buffers: the agents' own steps and the fixed demonstrations -------------------------
+        K, B = self.params.K, cfg.num_envs
+        self.buffer = AgentReplay(max(1, cfg.buffer_size // B), B, K, cfg.seed)
+        self.demos = None
+        if cfg.demo_transitions > 0:
+            self.demos = AgentReplay(max(1, cfg.demo_transitions // B), B, K, cfg.seed + 1)
+
+        # collector and counters --------------------------------------------------------------
+        self.explore_rng = np.random.default_rng([cfg.seed, 1])
+        self.env_steps = 0
+        self.episodes_done = 0
+        self.pretrained = False
+        self.loss_sum, self.loss_n = 0.0, 0
+        self.recent = collections.deque(maxlen=cfg.best_window)
+        self.best_score = -math.inf
+        self.wall_s = 0.0
+        self.collect_s = self.update_s = 0.0
+        self._t0 = time.perf_counter()
+        self._stop = False
+        self._open_run_folder(run_dir, resume)
+
+    @property
+    def state(self) -> core.State:
+        """The env rows' core state (what the base class's helpers read)."""
+        return self.env.state
+
+    # --- demonstrations -------------------------------------------------------------------
+    def _fill_demos(self) -> None:
+        """Run ``safe_sequential`` on fresh training scenarios (their own key stream) until the
+        demonstration replay is full; every agent's action is its label."""
+        rng = np.random.default_rng([self.cfg.seed, 2])
+        p, B = self.params, self.cfg.num_envs
+        s = core.sample(p, core.keys_from_generator(rng, B))
+        for _ in range(self.demos.T):
+            e = expert_yields(s, p)
+            s2, res = core.step(s, e, p)
+            self.demos.add(**self._step_fields(s, e, e, res.reward, res.terminated, s2))
+            if s2.done.any():
+                s2 = core.where(s2.done, core.sample(p, core.keys_from_generator(rng, B)), s2)
+            s = s2
+
+    @staticmethod
+    def _step_fields(s, action, expert, reward, terminated, s2) -> dict[str, np.ndarray]:
+        obs = core.observation
+        return {
+            "obs": obs.central(s), "action": action, "live": live_agents(s),
+            "can": obs.instructable(s), "expert": expert,
+            "reward": np.asarray(reward, dtype=np.float32),
+            "terminated": np.asarray(terminated, dtype=bool), "ended": s2.done.copy(),
+            "next_obs": obs.central(s2), "next_live": live_agents(s2),
+            "next_can": obs.instructable(s2),
+        }
+
+    def _pretrain(self) -> None:
+        cfg = self.cfg
+        if self.demos is not None:
+            self._fill_demos()
+            for _ in range(cfg.pretrain_updates):
+                batch = self.demos.sample(cfg.batch_size, cfg.n_step, cfg.gamma)
+                self._log_loss(self.updater.update(batch, cfg.batch_size), cfg.eps_start)
+        self.pretrained = True
+
+    def _log_loss(self, loss: float, eps: float) -> None:
+        self.loss_sum += loss
+        self.loss_n += 1
+        if self.updater.n_updates % self.cfg.loss_log_every == 0:
+            self.log.loss(self.episodes_done, self.env_steps, self.updater.n_updates,
+                          eps, self.loss_sum / self.loss_n, self._wall())
+            self.loss_sum, self.loss_n = 0.0, 0
+
+    # --- one iteration: a batched env step of every agent, then the updates ------------------
+    def _actions(self, s: core.State, eps: float) -> tuple[np.ndarray, np.ndarray]:
+        """``(B, K)`` behaviour actions (per-agent epsilon-greedy, exploration as ``explore``)
+        and the demonstrator's labels of ``s``."""
+        cfg = self.cfg
+        can = core.observation.instructable(s)
+        if cfg.demo_policy != "none":
+            expert = expert_yields(s, self.params)
+        else:
+            expert = np.zeros_like(can)
+        with torch.no_grad():
+            q = self.model(torch.from_numpy(core.observation.central(s)).to(self.device)).cpu()
+        act = greedy_yields(q, torch.from_numpy(can)).numpy()
+        explores = self.explore_rng.random(can.shape) < eps
+        rand = exploratory_yields(cfg.explore, can, expert, self.explore_rng)
+        return np.where(explores, rand, act), expert
+
+    def _collect_and_update(self) -> None:
+        from torchrl.envs.utils import step_mdp
+
+        cfg = self.cfg
+        if not self.pretrained:
+            self._pretrain()
+        t_collect = time.perf_counter()
+        if self.td is None:
+            self.td = self.env.reset()
+        s = self.env.state
+        eps = linear(cfg.eps_start, cfg.eps_end, cfg.eps_steps, self.env_steps)
+        act, expert = self._actions(s, eps)
+        td = self.td
+        td.set((GROUP, "action"), torch.from_numpy(act.astype(np.int64)))
+        td = self.env.step(td)
+        s2 = self.env.state  # finished rows hold their final state until the reset
+        r = td["next", GROUP, "reward"].squeeze(-1)
+        m = td[GROUP, "mask"].to(r.dtype)
+        team = ((r * m).sum(-1) / m.sum(-1).clamp(min=1.0)).numpy()
+        term = td["next", "terminated"].reshape(-1).numpy()
+        self.buffer.add(**self._step_fields(s, act, expert, team, term, s2))
+        self.env_steps += cfg.num_envs
+        done = s2.done
+        nxt = step_mdp(td, exclude_action=True)
+        if done.any():
+            for i in np.flatnonzero(done):
+                ep = {"return": float(s2.ep_return[i]), "length": int(s2.t[i]),
+                      "clear_time": float(s2.clear_time[i]), "collided": bool(s2.collided[i])}
+                self.episodes_done += 1
+                self.recent.append(ep["return"])
+                self.log.episode(self.episodes_done, self.env_steps, self.updater.n_updates,
+                                 ep, eps, self._wall())
+            nxt["_reset"] = td["next", "done"]
+            nxt = self.env.reset(nxt)
+        self.td = nxt
+        t_update = time.perf_counter()
+        self.collect_s += t_update - t_collect
+        if self.env_steps >= cfg.learning_starts:
+            n_demo = round(cfg.batch_size * cfg.demo_ratio) if self.demos else 0
+            dag = linear(cfg.dagger_weight, 0.0, cfg.dagger_steps, self.env_steps)
+            for _ in range(cfg.updates_per_step):
+                batch = self.buffer.sample(cfg.batch_size - n_demo, cfg.n_step, cfg.gamma)
+                if n_demo:
+                    d = self.demos.sample(n_demo, cfg.n_step, cfg.gamma)
+                    batch = {k: torch.cat([batch[k], d[k]]) for k in batch}
+                self._log_loss(self.updater.update(batch, n_demo, dag), eps)
+        self.update_s += time.perf_counter() - t_update
+
+    # --- checkpoints ----------------------------------------------------------------------
+    def _payload(self, metrics_offset: int) -> dict[str, Any]:
+        state = None if self.env.state is None else cdqn.state_to_dict(self.env.state)
+        return {
+            "config": to_dict(self.cfg),
+            "model": self.model.state_dict(),
+            "updater": self.updater.state_dict(),
+            "buffer": self.buffer.state_dict(),
+            "demos": None if self.demos is None else self.demos.state_dict(),
+            "env_state": None if state is None else ckpt.to_plain(state),
+            "rng": {"reset": self.reset_rng.bit_generator.state,
+                    "explore": self.explore_rng.bit_generator.state,
+                    "torch": torch.get_rng_state()},
+            "counters": {
+                "env_steps": self.env_steps, "episodes_done": self.episodes_done,
+                "loss_sum": self.loss_sum, "loss_n": self.loss_n,
+                "recent": list(self.recent), "best_score": self.best_score,
+                "wall_s": self.wall_s, "pretrained": self.pretrained,
+            },
+            "metrics_offset": metrics_offset,
+        }
+
+    def _restore_learner(self, data: dict[str, Any]) -> None:
+        self.model.load_state_dict(data["model"])
+        self.updater.load_state_dict(data["updater"])
+        self.buffer.load_state_dict(data["buffer"])
+        if self.demos is not None:
+            self.demos.load_state_dict(data["demos"])
+        self.reset_rng.bit_generator.state = data["rng"]["reset"]
+        self.explore_rng.bit_generator.state = data["rng"]["explore"]
+        if data["env_state"] is not None:
+            state = core.State(**{k: ckpt.as_numpy(v) for k, v in data["env_state"].items()})
+            self.td = self.env.set_core_state(state)
+        torch.set_rng_state(data["rng"]["torch"])
+        self.pretrained = bool(data["counters"]["pretrained"])
+
+    # --- the end ----------------------------------------------------------------------------
+    def finish(self) -> dict[str, Any]:
+        """Learning curve, final evaluation against siren, none and safe_sequential
+        (``eval.json``) and ``summary.json``."""
+        from dqjl_marl.policies import make_policy
+        from dqjl_marl.train.evaluate import evaluate_policies, format_table
+        from dqjl_marl.train.plots import learning_curve
+
+        cfg = self.cfg
+        self.log.close()
+        self.model.cpu()
+        label = f"{cfg.recipe}_{cfg.variant} ({self.params.name}, seed {cfg.seed})"
+        learning_curve(self.run_dir / "metrics.csv", self.run_dir / "learning_curve.png", label)
+        result = None
+        if cfg.eval_episodes > 0:
+            name = f"{cfg.recipe}_{cfg.variant}@{self.run_dir.name}"
+            pols = [AgentQPolicy(self.model, name=name), make_policy("siren"),
+                    make_policy("none"), make_policy("safe_sequential")]
+            result = evaluate_policies(self.params, pols, cfg.eval_suite, cfg.eval_episodes)
+            result["model"] = name
+            cdqn.write_text_atomic(self.run_dir / "eval.json", json.dumps(result, indent=2))
+            result["table"] = format_table(result)
+        summary = {
+            "complete": True, "run_dir": str(self.run_dir), "recipe": cfg.recipe,
+            "variant": cfg.variant, "scenario": self.params.name, "seed": cfg.seed,
+            "episodes": self.episodes_done, "env_steps": self.env_steps,
+            "updates": self.updater.n_updates, "wall_s": self.wall_s,
+            "collect_s": self.collect_s, "update_s": self.update_s,
+            "train_score_last100": float(np.mean(list(self.recent)[-100:]))
+            if self.recent else None,
+        }
+        cdqn.write_text_atomic(self.run_dir / "summary.json", json.dumps(summary, indent=2))
+        return {"summary": summary, "eval": result}
+
+
+# Entry points ---------------------------------------------------------------------------------
+def load_run_config(run_dir: Path) -> MarlDQfDConfig:
+    return cdqn.read_run_config(run_dir, MarlDQfDConfig)
+
+
+def load_model(run_dir: str | Path, checkpoint: str = "best"):
+    """``(network, config, params)`` of a run's checkpoint (on the CPU)."""
+    run_dir = Path(run_dir)
+    cfg = load_run_config(run_dir)
+    params = cdqn.scenario_params(cfg.scenario, cfg.env_overrides)
+    path = run_dir / "checkpoints" / f"{checkpoint}.pt"
+    data = ckpt.load(path, MarlDQfDTrainer.CHECKPOINT_FORMAT)
+    torch.set_num_threads(cfg.threads)
+    model = make_network(cfg, params)
+    try:
+        model.load_state_dict(data["model"])
+    except (KeyError, RuntimeError) as exc:
+        raise ckpt.CheckpointError(f"{path}: model does not match the run's config ({exc})") \
+            from None
+    return model.eval(), cfg, params
+
+
+def load_policy(run_dir: str | Path, checkpoint: str = "best") -> AgentQPolicy:
+    """The greedy decentralized policy of a run, named ``<recipe>_marl_dqfd@<run-folder>``."""
+    model, cfg, _ = load_model(run_dir, checkpoint)
+    return AgentQPolicy(model, name=f"{cfg.recipe}_{cfg.variant}@{Path(run_dir).name}")
+
+
+def train(cfg: MarlDQfDConfig, run_dir: Path | None = None) -> dict[str, Any]:
+    """Train from scratch; returns ``{"summary", "eval"}``."""
+    return MarlDQfDTrainer(cfg, run_dir).run()
+
+
+def resume(run_dir: Path, overrides: dict[str, Any] | None = None) -> dict[str, Any]:
+    """Continue ``run_dir`` from its last checkpoint."""
+    return cdqn.resume_with(MarlDQfDTrainer, MarlDQfDConfig, run_dir, overrides)
+
+
+__all__ = ["ConfigError", "MarlDQfDConfig", "MarlDQfDTrainer", "load_model", "load_policy",
+           "resume", "train"]
