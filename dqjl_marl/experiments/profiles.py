@@ -5,6 +5,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -58,6 +59,35 @@ class LearnerSpec:
     def __post_init__(self) -> None:
         field_checker(self)(bool(self.seeds), "seeds", "a non-empty list of ints")
         _check_overrides(self, "overrides")
+
+
+@dataclass(frozen=True)
+class BestSpec:
+    """One of the project's learning recipes (``best_central``, ``best_marl``) trained by
+    ``dqjl train`` on one model; its runs lead the report ("Learned controllers"), each
+    evaluated on its own training model beside none/siren/safe_sequential."""
+
+    recipe: str
+    """A shipped recipe name (``best_central``) or a recipe YAML path."""
+    scenario: str
+    """The training (and evaluation) model: a scenario preset (``paper``, ``realistic``)."""
+    seeds: tuple[int, ...]
+    overrides: Any
+    """``key=value`` overrides passed to ``dqjl train`` (a mapping; ``{}`` for none)."""
+    optional: bool
+    """Skip this entry (with a note in the resolved profile) when the recipe is not shipped."""
+
+    def __post_init__(self) -> None:
+        need = field_checker(self)
+        need(bool(self.seeds), "seeds", "a non-empty list of ints")
+        need(bool(self.scenario), "scenario", "a scenario preset name (paper, realistic)")
+        _check_overrides(self, "overrides")
+        need("scenario" not in self.overrides and "seed" not in self.overrides, "overrides",
+             "recipe overrides other than scenario and seed (their own keys)")
+
+    def run_name(self, seed: int) -> str:
+        """The run folder's name under ``train/best/``: recipe, model and seed."""
+        return f"{Path(self.recipe).stem}__{Path(self.scenario).stem}__s{seed}"
 
 
 @dataclass(frozen=True)
@@ -134,11 +164,17 @@ class Profile:
     """The stated wall time of the whole run on the project's 2-core machine [min]."""
     centralized: CentralSpec
     decentralized: tuple[LearnerSpec, ...]
+    best: tuple[BestSpec, ...]
+    """The project's learning recipes per model (the report's "Learned controllers")."""
     evaluate: EvalSpec
     sumo: SumoSpec
 
     def __post_init__(self) -> None:
-        field_checker(self)(self.expected_minutes > 0, "expected_minutes", "> 0")
+        need = field_checker(self)
+        need(self.expected_minutes > 0, "expected_minutes", "> 0")
+        names = [b.run_name(s) for b in self.best for s in b.seeds]
+        need(len(set(names)) == len(names), "best",
+             "entries whose (recipe, scenario, seed) differ (one run folder each)")
 
 
 def profile_path(name_or_path: str | Path) -> Path:
@@ -165,6 +201,18 @@ def load_profile(name_or_path: str | Path) -> Profile:
     for ls in prof.decentralized:
         if not recipe_path(ls.recipe).is_file():
             raise ConfigError(f"decentralized recipe {ls.recipe!r} (in {path}): file not found")
+    kept = []
+    for bs in prof.best:
+        try:
+            found = recipe_path(bs.recipe).is_file()
+        except ConfigError:
+            found = False
+        if found:
+            kept.append(bs)
+        elif not bs.optional:
+            raise ConfigError(f"best recipe {bs.recipe!r} (in {path}): file not found")
+    if len(kept) != len(prof.best):  # optional recipes not shipped (yet): left out
+        prof = dataclasses.replace(prof, best=tuple(kept))
     load_suite(prof.evaluate.suite)
     load_suite(prof.sumo.suite)
     return prof

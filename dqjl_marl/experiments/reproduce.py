@@ -7,9 +7,14 @@ what to train, evaluate and simulate. The run folder ``OUT`` (default ``runs/rep
     stages/<stage>.json    done-markers: inputs' hash, wall time, outputs (written last)
     train/central/         ``dqjl variants`` layout: one run per (variant, seed), comparison.png
     train/learners/        one ``dqjl train`` run per (decentralized recipe, seed)
+    train/best/            one ``dqjl train`` run per (best recipe, model, seed):
+                           ``<recipe>__<scenario>__s<seed>``, learning_curves.png
     eval/<policy>/         ``dqjl evaluate`` folders (paper-grid subset, siren baseline)
     eval/compare_all/      the table of all policies (``dqjl compare``)
     eval/compare/          heatmaps (reduction with 95% CIs), time-space diagrams
+    eval/learned/<model>/  the best runs on their own training model beside none, siren and
+                           safe_sequential, and one recorded reference episode
+                           (:mod:`~dqjl_marl.experiments.learned`)
     sumo/<study>/          ``dqjl sensitivity`` folders (sensitivity and heatmap figures,
                            MDP against SUMO)
     report.md, report.html, report.json (the manifest of every figure and table)
@@ -43,6 +48,7 @@ import yaml
 from dqjl_marl.config import ConfigError
 from dqjl_marl.config import to_dict as _to_dict
 from dqjl_marl.experiments.profiles import (  # noqa: F401 (re-exported)
+    BestSpec,
     CentralSpec,
     EvalSpec,
     LearnerSpec,
@@ -57,7 +63,9 @@ from dqjl_marl.runs import find_runs, run_identity, write_atomic
 
 STAGES = ("train", "evaluate", "sumo", "report")
 BEST_TRAINED = "best_trained"
-"""SUMO policy placeholder: the trained run with the highest mean MDP return in the evaluation."""
+"""SUMO policy placeholder: the best realistic-trained run of the profile's ``best`` recipes
+(highest mean return on the realistic model) when there is one, else the trained run with the
+highest mean MDP return in the evaluation."""
 
 
 # Stage bookkeeping ---------------------------------------------------------------------------
@@ -152,16 +160,23 @@ def stage_train(ctx: Context) -> dict[str, Any]:
     jobs = [(ls.recipe, s, dict(ls.overrides),
              str((learners / f"{Path(ls.recipe).stem}__s{s}").resolve()))
             for ls in prof.decentralized for s in ls.seeds]
-    if jobs:
-        ctx.log(f"[train] {len(jobs)} decentralized run(s)")
-        learners.mkdir(parents=True, exist_ok=True)
-        for _ in ctx.executor.map(learner_job, jobs):
+    best = ctx.out / "train" / "best"
+    best_jobs = [(bs.recipe, s, {"scenario": bs.scenario, **dict(bs.overrides)},
+                  str((best / bs.run_name(s)).resolve())) for bs in prof.best for s in bs.seeds]
+    if jobs or best_jobs:
+        ctx.log(f"[train] {len(jobs)} decentralized run(s), {len(best_jobs)} best-recipe run(s)")
+        for d in (learners if jobs else None, best if best_jobs else None):
+            if d is not None:
+                d.mkdir(parents=True, exist_ok=True)
+        for _ in ctx.executor.map(learner_job, jobs + best_jobs):  # one pool: both in parallel
             pass
-        learner_runs = [j[3] for j in jobs]
+    learner_runs = [j[3] for j in jobs]
+    if learner_runs:
         _learner_curves(learner_runs, learners / "learning_curves.png")
-    else:
-        learner_runs = []
-    return {"central": runs, "learners": learner_runs}
+    best_runs = [j[3] for j in best_jobs]
+    if best_runs:
+        _learner_curves(best_runs, best / "learning_curves.png")
+    return {"central": runs, "learners": learner_runs, "best": best_runs}
 
 
 def _learner_curves(run_dirs: list[str], path: Path, window: int = 100) -> None:
@@ -198,9 +213,17 @@ def stage_evaluate(ctx: Context, trained: dict[str, Any]) -> dict[str, Any]:
     ts = e.time_space_index if e.time_space_index is not None else _reference_index(e.suite,
                                                                                   indices)
     compare([folders[k] for k in key], ev_dir / "compare", figures=True, time_space_index=ts)
-    best = _best_trained(folders, trained)
+    learned = {}
+    if trained.get("best"):
+        from dqjl_marl.experiments.learned import evaluate_learned
+
+        learned = evaluate_learned(
+            trained["best"], e.suite, indices, ev_dir / "learned",
+            ts if ts is not None else (indices[0] if indices else 0), workers=ctx.workers,
+            shard_size=e.shard_size, executor=ctx.executor, progress=ctx.progress, log=ctx.log)
+    best, why = _best_trained(folders, trained, learned)
     return {"folders": folders, "key_policies": key, "best_trained": best,
-            "time_space_index": ts}
+            "best_trained_why": why, "time_space_index": ts, "learned": learned}
 
 
 def _key_policies(labels: list[str], trained: dict[str, Any],
@@ -241,12 +264,22 @@ def _reference_index(suite_ref: str, indices: list[int] | None) -> int | None:
     return None
 
 
-def _best_trained(folders: dict[str, str], trained: dict[str, Any]) -> str | None:
-    """The trained run folder with the highest mean return in the evaluation."""
+def _best_trained(folders: dict[str, str], trained: dict[str, Any],
+                  learned: dict[str, Any] | None = None) -> tuple[str | None, str]:
+    """The SUMO studies' ``best_trained`` and why: the best realistic-trained run of the
+    ``best`` recipes when the profile trains one (SUMO's car-following is closer to the
+    realistic model), else the trained run folder with the highest mean return in the
+    evaluation."""
+    from dqjl_marl.experiments.learned import realistic_best
+
+    real = realistic_best(learned or {})
+    if real is not None:
+        return real, "the best realistic-trained run of the best recipes (mean return on realistic)"
     runs = [p for p in trained["central"] + trained["learners"] if Path(p).name in folders]
     if not runs:
-        return None
-    return max(runs, key=lambda p: _mean_return(folders[Path(p).name]))
+        return None, "no trained run"
+    return (max(runs, key=lambda p: _mean_return(folders[Path(p).name])),
+            "the trained run with the highest mean return in the MDP evaluation")
 
 
 # Stage: sumo ---------------------------------------------------------------------------------
@@ -317,7 +350,8 @@ def run_reproduce(
     ex = None
     markers: dict[str, dict[str, Any]] = {}
     sections = {"train": {"centralized": _to_dict(prof.centralized),
-                          "decentralized": _to_dict(prof.decentralized)},
+                          "decentralized": _to_dict(prof.decentralized),
+                          "best": _to_dict(prof.best)},
                 "evaluate": _to_dict(prof.evaluate), "sumo": _to_dict(prof.sumo),
                 "report": {"name": prof.name, "docs_copy": str(docs_copy or "")}}
     upstream: dict[str, Any] = {}

@@ -28,7 +28,7 @@ def _rel(path: Path, root: Path) -> str:
 @dataclass
 class Report:
     """Sections of blocks: ``("p", text)``, ``("table", (name, markdown lines))``,
-    ``("img", (name, path, caption))``, ``("code", text)``."""
+    ``("img", (name, path, caption))`` (a PNG, or a GIF animation), ``("code", text)``."""
 
     title: str
     sections: list[tuple[str, list[Block]]] = field(default_factory=list)
@@ -107,8 +107,9 @@ def render_html(rep: Report) -> str:
             elif kind == "img":
                 _name, path, cap = val
                 data = base64.b64encode(Path(path).read_bytes()).decode()
+                mime = "gif" if Path(path).suffix.lower() == ".gif" else "png"
                 out.append(f"<figure><img alt='{html.escape(cap, quote=True)}' "
-                           f"src='data:image/png;base64,{data}'><figcaption>"
+                           f"src='data:image/{mime};base64,{data}'><figcaption>"
                            f"{_inline_html(cap)}</figcaption></figure>")
     out.append("</body></html>")
     return "\n".join(out)
@@ -150,7 +151,10 @@ def copy_for_docs(rep: Report, docs_copy: str | Path) -> str:
     imap: dict[Path, str] = {}
     for _h, blocks in rep.sections:
         for kind, val in blocks:
-            if kind == "img":
+            if kind == "img" and Path(val[1]).suffix.lower() == ".gif":  # already small
+                write_atomic(dst / "img" / f"{val[0]}.gif", Path(val[1]).read_bytes())
+                imap[val[1]] = f"img/{val[0]}.gif"
+            elif kind == "img":
                 _small_png(val[1], dst / "img" / f"{val[0]}.png")
                 imap[val[1]] = f"img/{val[0]}.png"
     _atomic(dst / "report.md", render_markdown(rep, dst, imap))

@@ -1,4 +1,5 @@
-"""The reproduction report's sections (training, policies, SUMO, time-space, differences).
+"""The reproduction report's sections (the learned controllers of :mod:`.learned` first, then
+the paper recipe's reproduction: training, policies, SUMO, time-space, differences).
 
 The document and its writers live in :mod:`dqjl_marl.report.document` (markdown and
 self-contained HTML from the same blocks, ``report.json`` the manifest of every figure and table,
@@ -29,6 +30,7 @@ from dqjl_marl.report.document import (  # noqa: F401 (re-exported)
     render_html,
     render_markdown,
 )
+from dqjl_marl.report.learned import learned_section
 from dqjl_marl.report.plots import mdp_vs_sumo_figure as _mdp_vs_sumo_figure
 
 PAPER_REDUCTION_PCT = 14.89
@@ -349,6 +351,7 @@ def write_report(out: Path, prof, markers: dict[str, Any], timings: dict[str, fl
     out = Path(out)
     rep = Report(f"Reproduction of Su et al. (TRB 2021): profile `{prof.name}`")
     _header(rep, out, prof, markers, timings, command, executor, versions, machine)
+    learned_section(rep, out, markers)  # the project's recipes lead; the reproduction follows
     _training(rep, out, markers)
     ev = markers["evaluate"]["outputs"]
     comp = _policies(rep, out, ev)

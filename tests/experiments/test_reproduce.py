@@ -18,12 +18,14 @@ EXPECTED_FIGURES = {
     "learning_curves", "reduction_heatmap", "collision_heatmap", "time_space",
     "sensitivity_learned", "sumo_heatmap_learned", "mdp_vs_sumo_learned",
     "sensitivity_all_now", "passing_time_distribution", "learner_curves",
+    "best_curves", "episode_paper", "episode_realistic",  # the learned controllers
 }
 EXPECTED_TABLES = {
     "stage_timings", "training_table", "all_policies", "reference_cell_mdp",
     "reference_cell_sumo", "sumo_totals_learned", "mdp_vs_sumo_learned", "departures",
-    "learners_table",
+    "learners_table", "learned_paper", "learned_realistic", "best_runs",
 }
+MAGIC = {".png": b"\x89PNG\r\n\x1a\n", ".gif": b"GIF89a"}
 
 
 @pytest.fixture(scope="module")
@@ -47,9 +49,12 @@ def test_tiny_profile_end_to_end(tiny_run: Path):
     for name, fig in man["figures"].items():
         path = out / fig["path"]
         assert path.is_file() and path.stat().st_size > 1000, name
-        assert path.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n", name
+        assert path.read_bytes().startswith(MAGIC[path.suffix]), name
         assert fig["path"] in md, name
-    assert html.count("data:image/png;base64,") == len(man["figures"])
+    gifs = [f for f in man["figures"].values() if f["path"].endswith(".gif")]
+    assert len(gifs) == 2 and all(f["bytes"] < 1_500_000 for f in gifs)
+    assert html.count("data:image/png;base64,") == len(man["figures"]) - 2
+    assert html.count("data:image/gif;base64,") == 2
     for name, tab in man["tables"].items():
         assert tab["rows"] >= 1, name
     for heading in ("Where we differ from the paper, and why", "14.89",
@@ -62,6 +67,19 @@ def test_tiny_profile_end_to_end(tiny_run: Path):
     for v in ("dqn", "ddqn", "dueling", "d3qn"):
         assert f"__{v}__s0" in table, v
     assert "marl_iql__s0" in table  # the decentralized learner of the tiny profile
+    # The learned controllers lead the report, one table per training model; the runs of the
+    # same recipe and seed on both models have their own folders, each evaluated on its model.
+    assert md.index("## Learned controllers") < md.index("## Training:")
+    for model in ("paper", "realistic"):
+        run = f"best_central__{model}__s0"
+        learned = md.split(f"**Model `{model}`**")[1].split("**Model")[0]
+        for row in (run, "siren", "none", "safe_sequential"):
+            assert f"| {row}" in learned or f"| **{row}**" in learned, (model, row)
+        meta = json.loads((out / "eval" / "learned" / model / run / "meta.json").read_text())
+        assert meta["preset"] == model
+    # The SUMO study `learned` drives the best realistic-trained run.
+    sumo = json.loads((out / "stages" / "sumo.json").read_text())["outputs"]
+    assert Path(sumo["learned"]["policy"]).name == "best_central__realistic__s0"
 
 
 def test_dqjl_report_rebuilds_from_files(tiny_run: Path, tmp_path):
@@ -70,6 +88,8 @@ def test_dqjl_report_rebuilds_from_files(tiny_run: Path, tmp_path):
     before = json.loads((tiny_run / "report.json").read_text())
     (tiny_run / "report.md").unlink()
     (tiny_run / "report.html").unlink()
+    gif = tiny_run / before["figures"]["episode_paper"]["path"]
+    gif.unlink()  # drawn again from the recorded strips
     runner = CliRunner()
     res = runner.invoke(app, ["report", str(tiny_run)])
     assert res.exit_code == 0, res.output + repr(res.exception)
@@ -78,7 +98,9 @@ def test_dqjl_report_rebuilds_from_files(tiny_run: Path, tmp_path):
     assert man["tables"] == before["tables"]
     md = (tiny_run / "report.md").read_text()
     assert "dqjl reproduce --profile tiny" in md and "Versions: python" in md
-    assert (tiny_run / "report.html").read_text().count("data:image/png;base64,") == len(
+    assert gif.is_file() and gif.read_bytes().startswith(b"GIF89a")
+    html = (tiny_run / "report.html").read_text()
+    assert html.count("data:image/png;base64,") + html.count("data:image/gif;base64,") == len(
         man["figures"])
 
     variants = tiny_run / "train" / "central"
@@ -139,7 +161,8 @@ def test_resume_after_kill_redoes_no_finished_stage(tiny_run: Path, monkeypatch,
 
     def counting(spec, *a, **k):
         res = real(spec, *a, **k)
-        recomputed.append(res.computed_shards) if spec in ("siren", "none") else None
+        if spec in ("siren", "none") and Path(k["out"]).parent == out / "eval":
+            recomputed.append(res.computed_shards)  # (not the learned controllers' rules)
         return res
 
     monkeypatch.setattr(ev, "evaluate", counting)
@@ -162,11 +185,11 @@ def test_resume_after_kill_redoes_no_finished_stage(tiny_run: Path, monkeypatch,
         assert again[stage]["finished"] == markers[stage]["finished"]
     # The docs copy: the same report with small PNGs next to it.
     text = (docs / "report.md").read_text()
-    pngs = sorted((docs / "img").glob("*.png"))
+    pngs = sorted((docs / "img").glob("*.png")) + sorted((docs / "img").glob("*.gif"))
     assert len(pngs) == len(again["report"]["outputs"]["figures"])
     for png in pngs:
         assert f"img/{png.name}" in text
-        assert 0 < png.stat().st_size < 200_000, png.name
+        assert 0 < png.stat().st_size < (1_500_000 if png.suffix == ".gif" else 200_000), png.name
 
 
 def test_profiles_load_strictly(tmp_path):
@@ -190,3 +213,25 @@ def test_profiles_load_strictly(tmp_path):
         rp.load_profile("nope")
     with pytest.raises(ConfigError, match="stages"):
         rp.run_reproduce("tiny", tmp_path / "x", stages=["bake"], log=lambda m: None)
+
+
+def test_best_entries_optional_and_distinct(tmp_path):
+    """A profile's `best:` runs: an optional recipe that is not shipped is left out, a missing
+    required one is an error, and two entries may not share a run folder."""
+    data = yaml.safe_load(rp.profile_path("tiny").read_text())
+    entry = dict(data["best"][0])
+    data["best"].append({**entry, "recipe": "best_nonexistent", "optional": True})
+    path = tmp_path / "p.yaml"
+    path.write_text(yaml.safe_dump(data))
+    prof = rp.load_profile(path)
+    assert [(b.recipe, b.scenario) for b in prof.best] == [("best_central", "paper"),
+                                                          ("best_central", "realistic")]
+    assert prof.best[1].run_name(0) == "best_central__realistic__s0"
+    data["best"][-1]["optional"] = False
+    path.write_text(yaml.safe_dump(data))
+    with pytest.raises(ConfigError, match="best_nonexistent"):
+        rp.load_profile(path)
+    data["best"] = [entry, {**entry, "overrides": {}}]
+    path.write_text(yaml.safe_dump(data))
+    with pytest.raises(ConfigError, match="one run folder each"):
+        rp.load_profile(path)

@@ -22,6 +22,11 @@ decentralized:
   - {recipe: marl_qmix, seeds: [0, 1, 2], overrides: {}}
   - {recipe: marl_mappo, seeds: [0, 1, 2], overrides: {}}
   - {recipe: marl_ippo, seeds: [0, 1, 2], overrides: {}}
+best:                           # the project's learning recipes on their own budgets, both models
+  - {recipe: best_central, scenario: paper, seeds: [0, 1, 2], optional: false, overrides: {}}
+  - {recipe: best_central, scenario: realistic, seeds: [0, 1, 2], optional: false, overrides: {}}
+  - {recipe: best_marl, scenario: paper, seeds: [0, 1, 2], optional: true, overrides: {}}
+  - {recipe: best_marl, scenario: realistic, seeds: [0, 1, 2], optional: true, overrides: {}}
 evaluate:
   suite: paper_grid
   scenarios_per_cell: null      # all 30

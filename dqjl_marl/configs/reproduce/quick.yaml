@@ -16,6 +16,17 @@ decentralized:                  # MARL recipes trained with `dqjl train --config
   - {recipe: marl_qmix, seeds: [0], overrides: {episodes: 300, eval_episodes: 100}}
   - {recipe: marl_mappo, seeds: [0], overrides: {episodes: 300, eval_episodes: 100}}
   - {recipe: marl_ippo, seeds: [0], overrides: {episodes: 300, eval_episodes: 100}}
+best:                           # the project's learning recipes (configs/train/best_*.yaml) on both models;
+                                # each run is evaluated on its own model beside none/siren/safe_sequential
+                                # (optional: skipped when the recipe is not shipped)
+  - {recipe: best_central, scenario: paper, seeds: [0], optional: false,
+     overrides: {episodes: 600, pretrain_updates: 800, eval_episodes: 100}}
+  - {recipe: best_central, scenario: realistic, seeds: [0], optional: false,
+     overrides: {episodes: 600, pretrain_updates: 800, eval_episodes: 100}}
+  - {recipe: best_marl, scenario: paper, seeds: [0], optional: true,
+     overrides: {episodes: 300, pretrain_updates: 500, eval_episodes: 100}}
+  - {recipe: best_marl, scenario: realistic, seeds: [0], optional: true,
+     overrides: {episodes: 300, pretrain_updates: 500, eval_episodes: 100}}
 evaluate:                       # policies in the MDP (dqjl evaluate + dqjl compare)
   suite: paper_grid             # 8 spacings x 7 speeds
   scenarios_per_cell: 5         # the first 5 of the 30 scenarios of every cell (280; paper: 5)

@@ -13,6 +13,15 @@ centralized:                    # the four DQN variants (dqjl variants)
               checkpoint_every: 8, best_window: 8}
 decentralized:                  # MARL recipes trained with `dqjl train --config <recipe>`
   - {recipe: marl_iql, seeds: [0], overrides: {episodes: 8, eval_episodes: 4, learning_starts: 32}}
+best:                           # the project's learning recipes, one run per (entry, seed), each on its model
+  - {recipe: best_central, scenario: paper, seeds: [0], optional: false,
+     overrides: {episodes: 4, num_envs: 4, buffer_size: 2000, learning_starts: 64, batch_size: 32,
+                 demo_transitions: 500, pretrain_updates: 20, eval_episodes: 0,
+                 checkpoint_every: 2, best_window: 2}}
+  - {recipe: best_central, scenario: realistic, seeds: [0], optional: false,
+     overrides: {episodes: 4, num_envs: 4, buffer_size: 2000, learning_starts: 64, batch_size: 32,
+                 demo_transitions: 500, pretrain_updates: 20, eval_episodes: 0,
+                 checkpoint_every: 2, best_window: 2}}
 evaluate:                       # policies in the MDP (dqjl evaluate + dqjl compare)
   suite: smoke_grid             # 2 x 2 cells (includes the reference cell 12.5 m/veh, 5 m/s)
   scenarios_per_cell: 2         # first N scenarios of every cell (null: all)
