@@ -18,6 +18,13 @@ Measures, on this machine:
    ``python benchmarks/train_speed.py --learners paper_ddqn,fast_ddqn,marl_iql,marl_vdn,
    marl_qmix,marl_mappo,marl_ippo --learner-episodes 200`` (skips 1-4).
 
+6. ``--race``: wall time to reach ``none``'s, ``siren``'s and ``safe_sequential``'s held-out
+   return (the greedy policy on the first ``--eval-episodes`` scenarios of ``heldout``, on the
+   recipe's model), for each recipe given, measured in one run: each recipe is trained in
+   chunks of ``--race-chunk`` episodes (``--resume`` between them) and evaluated after each
+   chunk (evaluation time excluded) up to ``--race-max`` episodes. ``python
+   benchmarks/train_speed.py --race best_central,paper_ddqn --scenario paper`` (skips 1-5).
+
 Smoke run: ``python benchmarks/train_speed.py --episodes 30 --variants ddqn --fast-chunk 20
 --fast-max-episodes 40 --eval-episodes 20``. Full: ``python benchmarks/train_speed.py``.
 """
@@ -84,6 +91,52 @@ def _score(run: str, n: int) -> float:
     return float(res["policies"]["q"]["return"]["mean"])
 
 
+LEVELS = ("none", "siren", "safe_sequential")
+
+
+def race(recipes: list[str], scenario: str, chunk: int, max_episodes: int, n_eval: int,
+         seed: int, work: Path, extra: dict | None = None) -> dict:
+    """Wall time of each recipe to reach the held-out return of each policy of ``LEVELS``."""
+    from dqjl_marl import core
+    from dqjl_marl.config import to_dict
+    from dqjl_marl.policies import make_policy
+    from dqjl_marl.train.config import load_config, trainer_module
+    from dqjl_marl.train.evaluate import evaluate_policies
+    from dqjl_marl.train.policy import load_policy
+
+    params = core.load_preset(scenario)
+    base = evaluate_policies(params, [make_policy(p) for p in LEVELS], "heldout", n_eval)
+    levels = {p: float(base["policies"][p]["return"]["mean"]) for p in LEVELS}
+    out: dict = {"scenario": scenario, "eval_episodes": n_eval, "levels": levels, "recipes": {}}
+    print(f"levels on {n_eval} held-out scenarios ({scenario}): {levels}", flush=True)
+    for recipe in recipes:
+        ov = {"progress": False, "eval_episodes": 0, "seed": seed, "scenario": scenario,
+              "episodes": chunk, "out_dir": str(work), **(extra or {})}
+        cfg = load_config(recipe, ov)
+        trainer = trainer_module(to_dict(cfg))
+        run = work / f"race_{recipe}"
+        trainer.train(cfg, run)
+        curve, reached, episodes = [], {}, chunk
+        while True:
+            pol = load_policy(run, "last")
+            ev = evaluate_policies(params, [pol], "heldout", n_eval)["policies"][pol.name]
+            wall = json.loads((run / "summary.json").read_text())["wall_s"]
+            ret, coll = float(ev["return"]["mean"]), float(ev["collided"]["mean"])
+            curve.append({"episodes": episodes, "wall_s": wall, "return": ret, "collided": coll})
+            for lv, target in levels.items():
+                if lv not in reached and ret >= target:
+                    reached[lv] = wall
+            print(f"{recipe}: {episodes} episodes, {wall:.1f} s, held-out return {ret:.1f}, "
+                  f"collisions {100 * coll:.1f}%", flush=True)
+            if len(reached) == len(levels) or episodes >= max_episodes:
+                break
+            episodes += chunk
+            trainer.resume(run, {"episodes": episodes, "eval_episodes": 0})
+        out["recipes"][recipe] = {"wall_s_to_reach": {lv: reached.get(lv) for lv in levels},
+                                  "curve": curve}
+    return out
+
+
 def main(argv: list[str] | None = None) -> dict:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--episodes", type=int, default=2000, help="paper-recipe episodes per run")
@@ -100,7 +153,28 @@ def main(argv: list[str] | None = None) -> dict:
     ap.add_argument("--learners", default=None,
                     help="comma-separated recipes: measure frames/s and updates/s only")
     ap.add_argument("--learner-episodes", type=int, default=200)
+    ap.add_argument("--race", default=None,
+                    help="comma-separated recipes: wall time to reach none/siren/"
+                         "safe_sequential held-out return (skips everything else)")
+    ap.add_argument("--scenario", default="paper", help="model of the --race runs")
+    ap.add_argument("--race-chunk", type=int, default=250, help="episodes between evaluations")
+    ap.add_argument("--race-max", type=int, default=3000, help="episodes at most per recipe")
+    ap.add_argument("--race-set", action="append", default=[], metavar="KEY=VALUE",
+                    help="recipe override for every --race run (repeatable; smoke runs)")
     args = ap.parse_args(argv)
+    if args.race:
+        from dqjl_marl.config import parse_overrides
+
+        work = Path(tempfile.mkdtemp(prefix="dqjl-race-"))
+        res = {"race": race(args.race.split(","), args.scenario, args.race_chunk,
+                            args.race_max, args.eval_episodes, args.seed, work,
+                            parse_overrides(args.race_set))}
+        if not args.keep:
+            shutil.rmtree(work, ignore_errors=True)
+        print(json.dumps(res, indent=2))
+        if args.out is not None:
+            args.out.write_text(json.dumps(res, indent=2))
+        return res
     if args.learners:
         work = Path(tempfile.mkdtemp(prefix="dqjl-learner-speed-"))
         res = {"learners": learner_speed(args.learners.split(","), args.learner_episodes,

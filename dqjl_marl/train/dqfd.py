@@ -15,11 +15,14 @@ adds are the ingredients of the learning issue, each one switchable in the recip
    rearmost uninstructed lane-0 vehicle: the planner's "pipelined pull-over"); and a
    **guided behaviour policy** (``guide_start`` -> 0 over ``guide_steps``): with that
    probability a whole step follows the demonstrator.
-4. **Demonstrations** (``demo_transitions``, ``demo_ratio``, ``margin``, ``margin_weight``,
-   ``pretrain_updates``): a fixed replay of demonstrator episodes (Hester et al. 2018) sampled
-   into every batch, with the large-margin loss
-   ``max_a [Q(s, a) + m 1(a != a_E)] - Q(s, a_E)`` on it, and a pre-training phase on the
-   demonstrations alone.
+4. **Demonstrations** (``demo_transitions``, ``demo_ratio``, ``demo_loss``, ``margin``,
+   ``margin_weight``, ``pretrain_updates``, ``dagger_weight``, ``dagger_steps``): a fixed
+   replay of demonstrator episodes (Hester et al. 2018) sampled into every batch, with the
+   large-margin loss ``max_a [Q(s, a) + m 1(a != a_E)] - Q(s, a_E)`` (or the masked
+   cross-entropy of the Q-values, ``demo_loss: ce``) on it, a pre-training phase on the
+   demonstrations alone, and DAgger: the agent's own transitions carry the demonstrator's
+   action for the state, and the same loss applies to them with a weight that decays from
+   ``dagger_weight`` to 0 over ``dagger_steps`` env transitions.
 5. **A network that fits the observation** (``network``): a relation network or an attention
    encoder over the vehicle rows (:mod:`dqjl_marl.train.set_networks`), or the paper's MLP.
 
@@ -49,6 +52,7 @@ from dqjl_marl.policies.safe_sequential import safe_instructions
 from dqjl_marl.train import central_dqn as cdqn
 from dqjl_marl.train.config import check_env_overrides
 from dqjl_marl.train.networks import QNetwork
+from dqjl_marl.train.seeding import seed_everything
 from dqjl_marl.train.seq_replay import SeqReplay
 from dqjl_marl.train.set_networks import make_set_network
 from dqjl_marl.train.updaters import masked_values
@@ -73,6 +77,7 @@ class DQfDConfig:
     embed_dim: int
     hidden: tuple[int, ...]
     n_step: int
+    td_weight: float
     gamma: float
     reward_scale: float
     lr: float
@@ -85,6 +90,7 @@ class DQfDConfig:
     demo_policy: Literal["safe_sequential", "none"]
     demo_transitions: int
     demo_ratio: float
+    demo_loss: Literal["margin", "ce"]
     margin: float
     margin_weight: float
     pretrain_updates: int
@@ -122,6 +128,7 @@ class DQfDConfig:
         need(self.embed_dim >= 4, "embed_dim", ">= 4")
         need(len(self.hidden) >= 1 and min(self.hidden) >= 1, "hidden", "non-empty, sizes >= 1")
         need(self.n_step >= 1, "n_step", ">= 1")
+        need(0.0 <= self.td_weight < math.inf, "td_weight", ">= 0 and finite")
         need(0.0 <= self.gamma <= 1.0, "gamma", "in [0, 1]")
         need(0.0 < self.reward_scale < math.inf, "reward_scale", "> 0 and finite")
         need(0.0 < self.lr < math.inf, "lr", "> 0 and finite")
@@ -231,6 +238,18 @@ def linear(start: float, end: float, steps: int, t: int) -> float:
     return start + (end - start) * min(1.0, t / steps)
 
 
+def demo_loss(kind: str, q: torch.Tensor, mask: torch.Tensor, expert: torch.Tensor,
+              margin: float) -> torch.Tensor:
+    """Per-sample demonstration loss: DQfD's large-margin loss (``margin``) or the masked
+    cross-entropy of the Q-values as logits (``ce``: the expert's action should win by far,
+    not by ``margin``)."""
+    if kind == "margin":
+        return margin_loss(q, mask, expert, margin)
+    if kind == "ce":
+        return nn.functional.cross_entropy(masked_values(q, mask), expert, reduction="none")
+    raise ValueError(f"demo_loss {kind!r} is invalid; valid: margin, ce")
+
+
 def margin_loss(q: torch.Tensor, mask: torch.Tensor, expert: torch.Tensor, margin: float):
     """DQfD's large-margin loss ``max_a [Q(s, a) + m 1(a != a_E)] - Q(s, a_E)`` over the valid
     actions, per sample (0 when the expert's action leads every other by at least ``m``)."""
@@ -275,13 +294,13 @@ class DQfDUpdater:
             y = b["return"] * cfg.reward_scale + b["discount"] * (1 - b["terminated"]) * q_next
         q_a = q.gather(1, b["action"][:, None]).squeeze(1)
         td = nn.functional.smooth_l1_loss(q_a, y)
-        loss = td
+        loss = cfg.td_weight * td
         m = torch.zeros((), device=dev)
         w = torch.full((n,), agent_weight, device=dev)
         if n_demo > 0:
             w[n - n_demo:] = cfg.margin_weight
         if agent_weight > 0 or (n_demo > 0 and cfg.margin_weight > 0):
-            per = margin_loss(q, _valid_mask(b["obs"]), b["expert"], cfg.margin)
+            per = demo_loss(cfg.demo_loss, q, _valid_mask(b["obs"]), b["expert"], cfg.margin)
             m = (w * per).mean()
             loss = loss + m
         if not torch.isfinite(loss):
@@ -336,12 +355,12 @@ class DQfDTrainer(cdqn.CentralDQNTrainer):
 
         self.cfg = cfg
         torch.set_num_threads(cfg.threads)
-        torch.manual_seed(cfg.seed)
+        self.seeds = seed_everything(cfg.seed)
         self.device = torch.device(cfg.device)
 
         # env: the batched core ----------------------------------------------------------------
         self.params = cdqn.scenario_params(cfg.scenario, cfg.env_overrides)
-        self.reset_rng = np.random.default_rng([cfg.seed, 0])
+        self.reset_rng = self.seeds.generator("reset")
         self.state = self._fresh_states()
 
         # model and loss ----------------------------------------------------------------------
@@ -360,7 +379,7 @@ class DQfDTrainer(cdqn.CentralDQNTrainer):
                                    cfg.seed + 1)
 
         # collector ---------------------------------------------------------------------------
-        self.explore_rng = np.random.default_rng([cfg.seed, 1])
+        self.explore_rng = self.seeds.generator("explore")
         self._obs = None
 
         # counters (the names the shared loop, logger and checkpoint writer use) --------------
@@ -386,7 +405,7 @@ class DQfDTrainer(cdqn.CentralDQNTrainer):
         """Run the demonstrator on fresh training scenarios until the demo replay is full.
         Its episodes use their own key stream, so the agent's training scenarios are the same
         with and without demonstrations."""
-        rng = np.random.default_rng([self.cfg.seed, 2])
+        rng = self.seeds.generator("demos")
         p, B = self.params, self.cfg.num_envs
         s = core.sample(p, core.keys_from_generator(rng, B))
         for _ in range(self.demos.T):

@@ -14,8 +14,9 @@ from dataclasses import dataclass
 import numpy as np
 
 #: Stream numbers: episode keys of the centralized trainer's env rows (``reset``), its
-#: epsilon-greedy draws (``explore``), the multi-agent trainer's episode keys (``episode``).
-STREAMS = {"reset": 0, "explore": 1, "episode": 2}
+#: epsilon-greedy draws (``explore``), the multi-agent trainer's episode keys (``episode``), the
+#: learning recipe's demonstration episodes (``demos``).
+STREAMS = {"reset": 0, "explore": 1, "episode": 2, "demos": 3}
 
 
 @dataclass(frozen=True)

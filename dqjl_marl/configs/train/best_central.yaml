@@ -7,15 +7,16 @@ algorithm: dqfd               # the learning-recipe trainer (dqjl_marl/train/dqf
 scenario: paper               # scenario preset (paper, realistic, ...) or a preset YAML path
 env_overrides: {}             # scenario parameter overrides, e.g. {rho: 0.5}
 seed: 0                       # seeds env episode keys, demonstrations, exploration, network init, replay
-episodes: 6000                # budget: stop after this many finished training episodes
+episodes: 1000                # budget: stop after this many finished training episodes
 num_envs: 32                  # batched environments stepped together
 network: relation             # relation (pairs of vehicle rows) | attention (Transformer over rows) | mlp (the paper's)
 embed_dim: 64                 # width of the set networks' row codes
 hidden: [128, 256]            # hidden sizes of network: mlp
 n_step: 8                     # n-step targets (a yield pays off after the ~11.5-step reaction)
+td_weight: 1.0                # weight of the n-step TD loss (0: pure imitation, the ablation)
 gamma: 0.99                   # discount
 reward_scale: 0.01            # rewards are multiplied by this inside the learner only
-lr: 5.0e-4                    # Adam learning rate
+lr: 1.0e-3                    # Adam learning rate
 batch_size: 128               # minibatch (agent + demonstration transitions)
 buffer_size: 200000           # agent replay capacity [transitions]
 learning_starts: 2000         # agent transitions before the first update after pre-training
@@ -25,21 +26,22 @@ grad_clip: 10.0               # max gradient norm, or null
 demo_policy: safe_sequential  # demonstrator: safe_sequential | none (no demonstrations)
 demo_transitions: 50000       # transitions of demonstrator episodes kept in replay for good (0: none)
 demo_ratio: 0.25              # share of each batch drawn from the demonstrations
-margin: 0.1                   # large-margin loss margin (in scaled reward units: 10 reward points)
-margin_weight: 1.0            # weight of the margin loss (0: off)
-pretrain_updates: 3000        # updates on the demonstrations alone before interacting
-dagger_weight: 1.0            # margin loss weight on the agent's own transitions labelled by the demonstrator (DAgger), decaying to 0
-dagger_steps: 300000          # env transitions of that linear decay
-explore: candidates           # exploratory actions among: valid | shield | candidates
-eps_start: 0.2                # epsilon-greedy start
-eps_end: 0.02                 # epsilon after the decay
-eps_steps: 200000             # env transitions of the linear epsilon decay
+demo_loss: ce                 # demonstration loss: ce (masked cross-entropy of the Q-values) | margin (DQfD's large margin)
+margin: 0.1                   # demo_loss margin: the margin in scaled reward units (10 reward points)
+margin_weight: 1.0            # weight of the demonstration loss on the demonstrations (0: off)
+pretrain_updates: 2000        # updates on the demonstrations alone before interacting
+dagger_weight: 1.0            # demonstration loss weight on the agent's own transitions, labelled by the demonstrator (DAgger); decays to 0
+dagger_steps: 300000          # env transitions of that linear decay (the default budget is ~95,000: it ends near 0.7)
+explore: shield               # exploratory actions among: valid | shield (nobody or the safe_sequential action) | candidates (+ the next lane-0 vehicle)
+eps_start: 0.05               # epsilon-greedy start
+eps_end: 0.01                 # epsilon after the decay
+eps_steps: 60000              # env transitions of the linear epsilon decay
 guide_start: 0.0              # probability that a step follows the demonstrator (decays to 0)
 guide_steps: 100000           # env transitions of the guide's linear decay
 eval_suite: heldout           # final evaluation suite: 500 fixed held-out scenarios
 eval_episodes: 500            # scenarios of the suite in the final evaluation (0 skips it)
-checkpoint_every: 2000        # write the `last` checkpoint every this many episodes
-best_window: 500              # `best` = best mean training return over this many recent episodes
+checkpoint_every: 250         # write the `last` checkpoint every this many episodes
+best_window: 200              # `best` = best mean training return over this many recent episodes
 loss_log_every: 200           # log the mean loss every this many gradient steps
 threads: 1                    # torch.set_num_threads
 device: cpu                   # cpu (tested) or cuda[:N] for the network
