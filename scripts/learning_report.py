@@ -1,0 +1,191 @@
+"""Tables and figures of the centralized sections of docs/results_learning.md.
+
+From the `dqjl evaluate` folders of the learning study (``EV/<model>/<name>/episodes.csv``,
+``<model>`` = paper, realistic; ``<name>`` = none, siren, safe_sequential, all_now,
+``best_central__s<seed>``, ``ablation_<what>``) and the run folders
+(``RUNS/best_central__<model>__s<seed>``):
+
+- ``table``: per model, per seed and pooled over seeds: EMV passing time, its paired reduction
+  against siren, collision rate, return and the paired return difference against
+  safe_sequential, each mean ± 95% CI over the paper_grid scenarios; then the ablation rows.
+- ``curves OUT.png``: training return (running mean over 100 episodes, mean over seeds)
+  against env steps and against wall time, per model, with the none / siren / safe_sequential /
+  planner levels of the training distribution drawn in (``train_dist`` suite: 200 scenarios for
+  the rules, 50 for the planner).
+- ``differ``: how often and where the learned policy's decision differs from what
+  safe_sequential would do in the same state, along the learned policy's own episodes (first
+  ``--n`` paper_grid scenarios of each model).
+
+``python scripts/learning_report.py table runs/learning/eval``;
+``python scripts/learning_report.py curves runs/learning docs/img/learning_curves.png``;
+``python scripts/learning_report.py differ runs/learning --n 280``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+from pathlib import Path
+
+import numpy as np
+
+from dqjl_marl import core
+
+KEYS = ("return", "collided", "emv_passing_time")
+MODELS = ("paper", "realistic")
+
+
+def load(ev: Path, model: str, name: str) -> dict[str, np.ndarray] | None:
+    f = ev / model / name / "episodes.csv"
+    if not f.is_file():
+        return None
+    rows = sorted(csv.DictReader(f.open()), key=lambda r: int(r["index"]))
+    return {k: np.array([float(r[k]) for r in rows]) for k in KEYS}
+
+
+def cell(x: np.ndarray, digits: int = 1) -> str:
+    m = core.mean_ci(np.asarray(x, dtype=float))
+    return core.format_mean_ci(m.mean, m.ci, digits)
+
+
+def reduction(siren: np.ndarray, emv: np.ndarray) -> str:
+    red, ci, _ = core.paired_reduction(siren, emv)
+    return core.format_mean_ci(red, ci, 1)
+
+
+def row(name: str, m: dict, base: dict, reps: int = 1) -> str:
+    siren = np.tile(base["siren"]["emv_passing_time"], reps)
+    safe = np.tile(base["safe_sequential"]["return"], reps)
+    emv = m["emv_passing_time"]
+    return (f"| {name} | {cell(emv, 2)} | {reduction(siren, emv)} | "
+            f"{cell(100 * m['collided'], 2)} | {cell(m['return'])} | "
+            f"{cell(m['return'] - safe)} |")
+
+
+def table(ev: Path) -> None:
+    head = ("| policy | EMV passing time [s] | vs siren [%] | collisions [%] | return | "
+            "return − safe_sequential |\n|---|---|---|---|---|---|")
+    for model in MODELS:
+        base = {p: load(ev, model, p) for p in ("none", "siren", "safe_sequential", "all_now")}
+        if base["siren"] is None or base["safe_sequential"] is None:
+            continue
+        print(f"\n#### {model}\n\n{head}")
+        for p, m in base.items():
+            if m is not None:
+                print(row(p, m, base))
+        seeds = [(s, m) for s in range(10)
+                 if (m := load(ev, model, f"best_central__s{s}")) is not None]
+        for s, m in seeds:
+            print(row(f"best_central seed {s}", m, base))
+        if len(seeds) > 1:
+            pool = {k: np.concatenate([m[k] for _, m in seeds]) for k in KEYS}
+            print(row(f"**best_central, {len(seeds)} seeds pooled**", pool, base, len(seeds)))
+        for d in sorted((ev / model).glob("ablation_*")):
+            m = load(ev, model, d.name)
+            if m is not None:
+                print(row(f"ablation: {d.name[len('ablation_'):]} (seed 0)", m, base))
+
+
+def _levels(model: str) -> dict[str, float]:
+    from dqjl_marl.policies import make_policy, rollout
+    from dqjl_marl.suites import load_suite
+
+    params = core.load_preset(model)
+    suite = load_suite("train_dist")
+    out = {}
+    for name, n in (("none", 200), ("siren", 200), ("safe_sequential", 200), ("planner", 50)):
+        state = suite.build(np.arange(n), params=params)
+        _, m, _ = rollout(params, make_policy(name), state, seed=0)
+        out[name] = float(np.mean(m["return"]))
+    return out
+
+
+def curves(runs: Path, out: Path) -> None:
+    from dqjl_marl.report.style import grid, new_figure, save
+    from dqjl_marl.runs import read_episodes
+
+    fig, axes = new_figure((11, 7), nrows=2, ncols=2, squeeze=False)
+    for r, model in enumerate(MODELS):
+        levels = _levels(model)
+        dirs = sorted(runs.glob(f"best_central__{model}__s*"))
+        for c, xkey in enumerate(("env_step", "wall_s")):
+            ax = axes[r][c]
+            grid(ax)
+            for d in dirs:
+                ep = read_episodes(d / "metrics.csv", ("return", "env_step", "wall_s"))
+                x, y = ep[xkey], ep["return"]
+                k = min(100, len(y))
+                run_mean = np.convolve(y, np.ones(k) / k, mode="valid")
+                ax.plot(x[k - 1:], run_mean, lw=1.2, label=d.name.split("__")[-1])
+            for (name, v), style in zip(levels.items(), (":", "--", "-.", "-"), strict=True):
+                ax.axhline(v, color="grey", ls=style, lw=1, label=f"{name} ({v:.0f})")
+            ax.set_xlabel("env steps" if xkey == "env_step" else "wall time [s]")
+            ax.set_ylabel("training return (running mean of 100)")
+            ax.set_title(f"{model}")
+            ax.set_ylim(-1600, -150)
+            if c == 1:
+                ax.legend(fontsize=7, loc="lower right")
+    fig.suptitle("best_central: training return; levels on the training distribution")
+    save(fig, out)
+    print(f"wrote {out}")
+
+
+def differ(runs: Path, n: int) -> None:
+    from dqjl_marl.policies.rules import to_central_action
+    from dqjl_marl.policies.safe_sequential import safe_instructions
+    from dqjl_marl.suites import load_suite
+    from dqjl_marl.train.policy import load_policy
+
+    suite = load_suite("paper_grid")
+    for model in MODELS:
+        params = core.load_preset(model)
+        for d in sorted(runs.glob(f"best_central__{model}__s*")):
+            pol = load_policy(d)
+            s = suite.build(np.arange(n), params=params)
+            K = s.n_slots
+            counts = {"decisions": 0, "same": 0, "learner waits, rule instructs": 0,
+                      "learner instructs, rule waits": 0, "different vehicle": 0}
+            where = {"lane 0": 0, "lane 1": 0}
+            while not s.done.all():
+                live = ~s.done
+                a = pol.actions(s)
+                e = to_central_action(s, safe_instructions(s, params))
+                a_l, e_l = a[live], e[live]
+                counts["decisions"] += int(live.sum())
+                counts["same"] += int((a_l == e_l).sum())
+                counts["learner waits, rule instructs"] += int(((a_l == K) & (e_l < K)).sum())
+                counts["learner instructs, rule waits"] += int(((a_l < K) & (e_l == K)).sum())
+                counts["different vehicle"] += int(((a_l < K) & (e_l < K) & (a_l != e_l)).sum())
+                extra = live & (a < K) & (a != e)
+                rows = np.nonzero(extra)[0]
+                for lane in (0, 1):
+                    where[f"lane {lane}"] += int((s.lane[rows, a[rows]] == lane).sum())
+                s, _ = core.step(s, core.central_instructions(s, a), params)
+            tot = counts["decisions"]
+            pct = {k: f"{100 * v / tot:.2f}%" for k, v in counts.items() if k != "decisions"}
+            print(f"{model} {d.name}: {tot} decisions; {pct}; learner's own instructions that "
+                  f"differ, by lane of the vehicle: {where}")
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    sub = ap.add_subparsers(dest="cmd", required=True)
+    t = sub.add_parser("table")
+    t.add_argument("ev", type=Path)
+    c = sub.add_parser("curves")
+    c.add_argument("runs", type=Path)
+    c.add_argument("out", type=Path)
+    d = sub.add_parser("differ")
+    d.add_argument("runs", type=Path)
+    d.add_argument("--n", type=int, default=280)
+    args = ap.parse_args()
+    if args.cmd == "table":
+        table(args.ev)
+    elif args.cmd == "curves":
+        curves(args.runs, args.out)
+    else:
+        differ(args.runs, args.n)
+
+
+if __name__ == "__main__":
+    main()
