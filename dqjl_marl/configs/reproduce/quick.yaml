@@ -2,8 +2,14 @@
 # most 15 minutes on the project's 2-core machine including the install (README's first command).
 # `dqjl reproduce --profile quick`. Every key is required.
 name: quick
-description: fast recipe (1 seed), learners on short budgets, 5 scenarios per paper_grid cell in the MDP, 3 in SUMO
-expected_minutes: 6             # stated wall time [min]: measured 2026-12-13 on the 2-core machine, 5.2 min of stages when idle (6.2 min from a fresh clone with the install, pip cache warm), 10.6 min when shared with other jobs
+description: learning recipes on reduced budgets (both models), fast recipe (1 seed), learners on short budgets, 5 scenarios per paper_grid cell in the MDP, 3 in SUMO
+expected_minutes: 11            # stated wall time [min]; see the measurements below
+# Measured 2026-12-13 before the learning recipes: 5.2 min of stages when idle (6.2 min from a
+# fresh clone with the install, pip cache warm), 10.6 min when shared with other jobs.
+# Measured 2026-12-17 with them (best: below), on the 2-core machine shared with training jobs
+# (load ~5): 17.0 min of stages (train 830 s, of which the 4 best-recipe runs took 264 + 395 +
+# 117 + 62 s on 2 workers; evaluate 84 s; sumo 104 s). Idle: ~10-11 min (estimated from the
+# load factor of the unchanged stages, not measured idle).
 centralized:                    # the four DQN variants (dqjl variants)
   recipe: fast                  # configs/train/fast_<variant>.yaml (8 envs, 1000 episodes)
   variants: [dqn, ddqn, dueling, d3qn]
