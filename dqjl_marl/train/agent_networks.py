@@ -32,7 +32,7 @@ from dqjl_marl.core.params import Params
 from dqjl_marl.core.state import State
 from dqjl_marl.policies.rules import Policy
 from dqjl_marl.train.networks import feature_scales
-from dqjl_marl.train.set_networks import GAP_SCALE, RelationQNetwork, _block
+from dqjl_marl.train.set_networks import RelationQNetwork, _block
 
 NETWORKS = ("relation", "mlp")
 
@@ -51,29 +51,6 @@ class AgentRelationQNetwork(RelationQNetwork):
         del self.row_head, self.none_head  # the centralized heads; replaced by the agent head
         self.agent_head = nn.Sequential(_block(3 * embed_dim, embed_dim),
                                         nn.Linear(embed_dim, 2))
-
-    def encode(self, obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """``(N, K, 6)`` -> ``(N, K, E)`` row codes and the ``(N, K)`` on-segment mask (the pair
-        encoding of :class:`RelationQNetwork`)."""
-        feats, active = self.rows(obs)
-        K = feats.shape[-2]
-        x, length, lane = obs[..., 0], obs[..., 5], obs[..., 1]
-        gap_ij = (x.unsqueeze(1) - length.unsqueeze(1) - x.unsqueeze(2)) / GAP_SCALE
-        gap_ji = (x.unsqueeze(2) - length.unsqueeze(2) - x.unsqueeze(1)) / GAP_SCALE
-        same = (lane.unsqueeze(1) == lane.unsqueeze(2)).to(obs.dtype)
-        d = self.safety_gap / GAP_SCALE
-        ahead, behind = (gap_ij >= d).to(obs.dtype), (gap_ji >= d).to(obs.dtype)
-        g = torch.stack(
-            [gap_ij.clamp(-10, 10), gap_ji.clamp(-10, 10), same, ahead, behind], dim=-1
-        )
-        codes = torch.relu(
-            self.pair_i(feats).unsqueeze(2) + self.pair_j(feats).unsqueeze(1) + self.pair_g(g)
-        )
-        other = active.unsqueeze(1) & ~torch.eye(K, dtype=torch.bool, device=obs.device)
-        w = other.to(codes.dtype).unsqueeze(-1)
-        mean = (codes * w).sum(2) / w.sum(2).clamp(min=1.0)
-        mx = (codes * w).amax(2)
-        return self.mix(torch.cat([self.row_enc(feats), mean, mx], dim=-1)), active
 
     def forward(self, obs: torch.Tensor) -> torch.Tensor:
         lead = obs.shape[:-2]

@@ -97,10 +97,8 @@ class RelationQNetwork(_SetQBase):
         self.pair_g = nn.Linear(5, p, bias=False)
         self.mix = nn.Sequential(_block(e + 2 * p, e), _block(e, e))
 
-    def forward(self, obs: torch.Tensor) -> torch.Tensor:
-        """``(..., K, 6)`` observation -> ``(..., K + 1)`` action values."""
-        lead = obs.shape[:-2]
-        obs = obs.reshape(-1, *obs.shape[-2:])
+    def encode(self, obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """``(N, K, 6)`` -> ``(N, K, E)`` row codes and the ``(N, K)`` on-segment mask."""
         feats, active = self.rows(obs)
         K = feats.shape[-2]
         x, length, lane = obs[..., 0], obs[..., 5], obs[..., 1]
@@ -122,7 +120,12 @@ class RelationQNetwork(_SetQBase):
         w = other.to(codes.dtype).unsqueeze(-1)
         mean = (codes * w).sum(2) / w.sum(2).clamp(min=1.0)
         mx = (codes * w).amax(2)  # codes >= 0, so masked entries (0) never win over a real one
-        emb = self.mix(torch.cat([self.row_enc(feats), mean, mx], dim=-1))
+        return self.mix(torch.cat([self.row_enc(feats), mean, mx], dim=-1)), active
+
+    def forward(self, obs: torch.Tensor) -> torch.Tensor:
+        """``(..., K, 6)`` observation -> ``(..., K + 1)`` action values."""
+        lead = obs.shape[:-2]
+        emb, active = self.encode(obs.reshape(-1, *obs.shape[-2:]))
         return self.heads(emb, active).reshape(*lead, self.n_actions)
 
 
