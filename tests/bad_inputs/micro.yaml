@@ -10,6 +10,7 @@ centralized:
   overrides: {num_envs: 2, learning_starts: 32, batch_size: 16, buffer_size: 256, eval_episodes: 4,
               checkpoint_every: 1, best_window: 4, threads: 1}
 decentralized: []
+best: []
 evaluate:
   suite: smoke_grid
   scenarios_per_cell: 1
