@@ -133,6 +133,7 @@ def curves(runs: Path, out: Path) -> None:
 def differ(runs: Path, n: int) -> None:
     from dqjl_marl.policies.rules import to_central_action
     from dqjl_marl.policies.safe_sequential import safe_instructions
+    from dqjl_marl.runs import is_complete
     from dqjl_marl.suites import load_suite
     from dqjl_marl.train.policy import load_policy
 
@@ -140,6 +141,8 @@ def differ(runs: Path, n: int) -> None:
     for model in MODELS:
         params = core.load_preset(model)
         for d in sorted(runs.glob(f"best_central__{model}__s*")):
+            if not is_complete(d):
+                continue
             pol = load_policy(d)
             s = suite.build(np.arange(n), params=params)
             K = s.n_slots

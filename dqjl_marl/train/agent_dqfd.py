@@ -15,6 +15,7 @@ from dqjl_marl import core
 from dqjl_marl.core.params import Params
 from dqjl_marl.policies.safe_sequential import safe_instructions
 from dqjl_marl.train.agent_networks import greedy_yields, make_agent_network
+from dqjl_marl.train.dqfd import DQfDUpdater
 
 EXPLORE_SETS = ("safe", "valid")
 
@@ -86,25 +87,19 @@ def td_targets(
     return base.unsqueeze(-1) + cont.unsqueeze(-1) * boot
 
 
-class AgentDQfDUpdater:
+class AgentDQfDUpdater(DQfDUpdater):
     """Per-agent n-step Double-DQN TD loss (Huber, over the acting agents) + the margin loss;
-    Adam; hard target updates every ``target_update`` gradient steps."""
+    the optimizer step, target updates and state of :class:`~dqjl_marl.train.dqfd.DQfDUpdater`
+    (its target network is built by this module's :func:`make_network`)."""
 
-    def __init__(self, model: nn.Module, cfg: Any, params: Params,
-                 device: torch.device) -> None:
-        self.cfg, self.device, self.model = cfg, device, model
-        self.target = make_network(cfg, params).to(device)
-        self.target.load_state_dict(model.state_dict())
-        self.target.requires_grad_(False)
-        self.optimizer = torch.optim.Adam(model.parameters(), lr=cfg.lr)
-        self.n_updates = 0
-        self.last = {"td": 0.0, "margin": 0.0}
+    @staticmethod
+    def make_target(cfg: Any, params: Params) -> nn.Module:
+        return make_network(cfg, params)
 
-    def update(self, batch: dict[str, torch.Tensor], n_demo: int,
-               agent_weight: float = 0.0) -> float:
-        """One gradient step on ``batch`` whose last ``n_demo`` rows are demonstrations; the
-        margin loss weighs ``margin_weight`` on those and ``agent_weight`` (DAgger) on the
-        others."""
+    def losses(self, batch: dict[str, torch.Tensor], n_demo: int, agent_weight: float):
+        """``(total, td, margin)`` losses of ``batch`` whose last ``n_demo`` rows are
+        demonstrations; the margin loss weighs ``margin_weight`` on those and ``agent_weight``
+        (DAgger) on the others."""
         cfg, dev = self.cfg, self.device
         b = {k: v.to(dev, non_blocking=True) for k, v in batch.items()}
         n = b["obs"].shape[0]
@@ -130,28 +125,5 @@ class AgentDQfDUpdater:
                 parts.append(agent_weight * masked_mean(per, sel & ~is_demo[:, None]))
             m = sum(parts)
             loss = loss + m
-        if not torch.isfinite(loss):
-            raise FloatingPointError(
-                f"non-finite training loss {loss.item()} at update {self.n_updates}; lower lr "
-                f"(= {cfg.lr}) or set grad_clip"
-            )
-        self.optimizer.zero_grad(set_to_none=True)
-        loss.backward()
-        if cfg.grad_clip is not None:
-            nn.utils.clip_grad_norm_(self.model.parameters(), cfg.grad_clip)
-        self.optimizer.step()
-        self.n_updates += 1
-        if self.n_updates % cfg.target_update == 0:
-            self.target.load_state_dict(self.model.state_dict())
-        self.last = {"td": float(td.detach()), "margin": float(m.detach())}
-        return float(loss.detach())
-
-    def state_dict(self) -> dict[str, Any]:
-        return {"target": self.target.state_dict(), "optimizer": self.optimizer.state_dict(),
-                "n_updates": self.n_updates}
-
-    def load_state_dict(self, sd: dict[str, Any]) -> None:
-        self.target.load_state_dict(sd["target"])
-        self.optimizer.load_state_dict(sd["optimizer"])
-        self.n_updates = int(sd["n_updates"])
+        return loss, td, m
 

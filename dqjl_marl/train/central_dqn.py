@@ -416,13 +416,7 @@ class CentralDQNTrainer:
         self.env_steps += cfg.num_envs
         done = s2.done
         if done.any():
-            for i in np.flatnonzero(done):
-                m = {"return": float(s2.ep_return[i]), "length": int(s2.t[i]),
-                     "clear_time": float(s2.clear_time[i]), "collided": bool(s2.collided[i])}
-                self.episodes_done += 1
-                self.recent.append(m["return"])
-                self.log.episode(self.episodes_done, self.env_steps, self.updater.n_updates,
-                                 m, eps, self._wall())
+            self._log_finished(s2, eps)
             s2 = core.where(done, self._fresh_states(), s2)
             obs2, mask2 = core.observation.central(s2), core.observation.action_mask(s2)
         self.state, self._obs = s2, (obs2, mask2)
@@ -437,6 +431,17 @@ class CentralDQNTrainer:
                                   eps, self.loss_sum / self.loss_n, self._wall())
                     self.loss_sum, self.loss_n = 0.0, 0
         self.update_s += time.perf_counter() - t_update
+
+    def _log_finished(self, s2: State, eps: float) -> None:
+        """Count and log every row of ``s2`` whose episode ended in this step (all trainers
+        that step the batched core share it)."""
+        for i in np.flatnonzero(s2.done):
+            m = {"return": float(s2.ep_return[i]), "length": int(s2.t[i]),
+                 "clear_time": float(s2.clear_time[i]), "collided": bool(s2.collided[i])}
+            self.episodes_done += 1
+            self.recent.append(m["return"])
+            self.log.episode(self.episodes_done, self.env_steps, self.updater.n_updates,
+                             m, eps, self._wall())
 
     # --- Ctrl-C -------------------------------------------------------------------------------
     def request_stop(self) -> None:

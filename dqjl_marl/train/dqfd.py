@@ -270,19 +270,45 @@ class DQfDUpdater:
         self.cfg = cfg
         self.device = device
         self.model = model
-        self.target = make_network(cfg, params).to(device)
+        self.target = self.make_target(cfg, params).to(device)
         self.target.load_state_dict(model.state_dict())
         self.target.requires_grad_(False)
         self.optimizer = torch.optim.Adam(model.parameters(), lr=cfg.lr)
         self.n_updates = 0
         self.last = {"td": 0.0, "margin": 0.0}
 
+    @staticmethod
+    def make_target(cfg: Any, params: Params) -> nn.Module:
+        """A fresh network of the online one's shape (the target network)."""
+        return make_network(cfg, params)
+
     def update(
         self, batch: dict[str, torch.Tensor], n_demo: int, agent_weight: float = 0.0
     ) -> float:
         """One gradient step on ``batch`` whose last ``n_demo`` rows are demonstrations; the
-        margin loss weighs ``margin_weight`` on those and ``agent_weight`` on the agent's own
-        rows (labelled with the demonstrator's action: DAgger)."""
+        demonstration loss weighs ``margin_weight`` on those and ``agent_weight`` on the
+        agent's own rows (labelled with the demonstrator's action: DAgger). Subclasses (the
+        per-agent learner) replace :meth:`losses` only."""
+        cfg = self.cfg
+        loss, td, m = self.losses(batch, n_demo, agent_weight)
+        if not torch.isfinite(loss):
+            raise FloatingPointError(
+                f"non-finite training loss {loss.item()} at update {self.n_updates}; lower lr "
+                f"(= {cfg.lr}) or set grad_clip"
+            )
+        self.optimizer.zero_grad(set_to_none=True)
+        loss.backward()
+        if cfg.grad_clip is not None:
+            nn.utils.clip_grad_norm_(self.model.parameters(), cfg.grad_clip)
+        self.optimizer.step()
+        self.n_updates += 1
+        if self.n_updates % cfg.target_update == 0:
+            self.target.load_state_dict(self.model.state_dict())
+        self.last = {"td": float(td.detach()), "margin": float(m.detach())}
+        return float(loss.detach())
+
+    def losses(self, batch: dict[str, torch.Tensor], n_demo: int, agent_weight: float):
+        """``(total, td, demonstration)`` losses of ``batch`` (see :meth:`update`)."""
         cfg, dev = self.cfg, self.device
         b = {k: v.to(dev, non_blocking=True) for k, v in batch.items()}
         n = b["obs"].shape[0]
@@ -303,21 +329,7 @@ class DQfDUpdater:
             per = demo_loss(cfg.demo_loss, q, _valid_mask(b["obs"]), b["expert"], cfg.margin)
             m = (w * per).mean()
             loss = loss + m
-        if not torch.isfinite(loss):
-            raise FloatingPointError(
-                f"non-finite training loss {loss.item()} at update {self.n_updates}; lower lr "
-                f"(= {cfg.lr}) or set grad_clip"
-            )
-        self.optimizer.zero_grad(set_to_none=True)
-        loss.backward()
-        if cfg.grad_clip is not None:
-            nn.utils.clip_grad_norm_(self.model.parameters(), cfg.grad_clip)
-        self.optimizer.step()
-        self.n_updates += 1
-        if self.n_updates % cfg.target_update == 0:
-            self.target.load_state_dict(self.model.state_dict())
-        self.last = {"td": float(td.detach()), "margin": float(m.detach())}
-        return float(loss.detach())
+        return loss, td, m
 
     def state_dict(self) -> dict[str, Any]:
         return {"target": self.target.state_dict(), "optimizer": self.optimizer.state_dict(),
@@ -470,13 +482,7 @@ class DQfDTrainer(cdqn.CentralDQNTrainer):
         self.env_steps += B
         done = s2.done
         if done.any():
-            for i in np.flatnonzero(done):
-                m = {"return": float(s2.ep_return[i]), "length": int(s2.t[i]),
-                     "clear_time": float(s2.clear_time[i]), "collided": bool(s2.collided[i])}
-                self.episodes_done += 1
-                self.recent.append(m["return"])
-                self.log.episode(self.episodes_done, self.env_steps, self.updater.n_updates,
-                                 m, eps, self._wall())
+            self._log_finished(s2, eps)
             s2 = core.where(done, self._fresh_states(), s2)
             obs2, mask2 = core.observation.central(s2), core.observation.action_mask(s2)
         self.state, self._obs = s2, (obs2, mask2)

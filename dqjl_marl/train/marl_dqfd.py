@@ -324,13 +324,7 @@ class MarlDQfDTrainer(cdqn.CentralDQNTrainer):
         done = s2.done
         nxt = step_mdp(td, exclude_action=True)
         if done.any():
-            for i in np.flatnonzero(done):
-                ep = {"return": float(s2.ep_return[i]), "length": int(s2.t[i]),
-                      "clear_time": float(s2.clear_time[i]), "collided": bool(s2.collided[i])}
-                self.episodes_done += 1
-                self.recent.append(ep["return"])
-                self.log.episode(self.episodes_done, self.env_steps, self.updater.n_updates,
-                                 ep, eps, self._wall())
+            self._log_finished(s2, eps)
             nxt["_reset"] = td["next", "done"]
             nxt = self.env.reset(nxt)
         self.td = nxt
