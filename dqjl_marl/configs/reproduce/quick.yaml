@@ -9,7 +9,12 @@ expected_minutes: 11            # stated wall time [min]; see the measurements b
 # Measured 2026-12-17 with them (best: below), on the 2-core machine shared with training jobs
 # (load ~5): 17.0 min of stages (train 830 s, of which the 4 best-recipe runs took 264 + 395 +
 # 117 + 62 s on 2 workers; evaluate 84 s; sumo 104 s). Idle: ~10-11 min (estimated from the
-# load factor of the unchanged stages, not measured idle).
+# load factor of the unchanged stages, not measured idle). That run had best_central at 600
+# episodes / 800 pre-training updates with the margin loss: 42.9% collisions on paper. Since
+# then best_central uses the cross-entropy demo loss, and quick gives it 400 episodes / 1500
+# pre-training updates (~2600 updates in all; the imitation probe of docs/results_learning.md
+# reaches -419 / 0.4% collisions after 2000 and safe_sequential's floor after 3000): not yet
+# re-measured as part of a quick run.
 centralized:                    # the four DQN variants (dqjl variants)
   recipe: fast                  # configs/train/fast_<variant>.yaml (8 envs, 1000 episodes)
   variants: [dqn, ddqn, dueling, d3qn]
@@ -26,9 +31,9 @@ best:                           # the project's learning recipes (configs/train/
                                 # each run is evaluated on its own model beside none/siren/safe_sequential
                                 # (optional: skipped when the recipe is not shipped)
   - {recipe: best_central, scenario: paper, seeds: [0], optional: false,
-     overrides: {episodes: 600, pretrain_updates: 800, eval_episodes: 100}}
+     overrides: {episodes: 400, pretrain_updates: 1500, eval_episodes: 100}}
   - {recipe: best_central, scenario: realistic, seeds: [0], optional: false,
-     overrides: {episodes: 600, pretrain_updates: 800, eval_episodes: 100}}
+     overrides: {episodes: 400, pretrain_updates: 1500, eval_episodes: 100}}
   - {recipe: best_marl, scenario: paper, seeds: [0], optional: true,
      overrides: {episodes: 300, pretrain_updates: 500, eval_episodes: 100}}
   - {recipe: best_marl, scenario: realistic, seeds: [0], optional: true,
