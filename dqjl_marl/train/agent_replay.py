@@ -24,6 +24,8 @@ from typing import Any
 import numpy as np
 import torch
 
+from dqjl_marl.train.seq_replay import n_step_windows
+
 
 class AgentReplay:
     """Ring buffer of ``capacity_steps`` batched steps of ``width`` envs with ``K`` agents.
@@ -72,20 +74,7 @@ class AgentReplay:
         flag and ``gamma^L``."""
         if self.filled == 0:
             raise ValueError("sample from an empty replay")
-        g = self.generator
-        age = torch.randint(self.filled, (batch_size,), generator=g)
-        b = torch.randint(self.B, (batch_size,), generator=g)
-        t = (self.pos - 1 - age) % self.T
-        k = torch.arange(n_step)
-        idx = (t[:, None] + k[None, :]) % self.T
-        written = k[None, :] <= age[:, None]
-        ended = self.ended[idx, b[:, None]] & written
-        before = torch.cumsum(ended.long(), dim=1) - ended.long()
-        alive = written & (before == 0)
-        L = alive.sum(dim=1)
-        disc = gamma ** k.to(torch.float32)
-        ret = (self.reward[idx, b[:, None]] * disc[None, :] * alive).sum(dim=1)
-        last = (t + L - 1) % self.T
+        t, b, last, ret, discount = n_step_windows(self, batch_size, n_step, gamma)
         return {
             "obs": self.obs[t, b],
             "action": self.action[t, b],
@@ -97,7 +86,7 @@ class AgentReplay:
             "next_live": self.next_live[last, b],
             "next_can": self.next_can[last, b],
             "terminated": self.terminated[last, b].float(),
-            "discount": torch.pow(torch.tensor(gamma), L.to(torch.float32)),
+            "discount": discount,
         }
 
     def state_dict(self) -> dict[str, Any]:

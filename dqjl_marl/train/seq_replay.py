@@ -23,6 +23,31 @@ from typing import Any
 import torch
 
 
+def n_step_windows(buf: Any, batch_size: int, n_step: int, gamma: float):
+    """Draw ``batch_size`` uniform (step, env) samples from a time-major ring ``buf`` (its
+    ``reward`` and ``ended`` ``(T, B)``, ``pos``, ``filled``, ``T``, ``B`` and ``generator``)
+    and their n-step windows (see the module docstring). Returns ``(t, b, last, R, gamma^L)``:
+    the sampled steps and env columns, the window's last step, its discounted reward sum and
+    the bootstrap discount. Shared by :class:`SeqReplay` and the multi-agent replay."""
+    g = buf.generator
+    # Step indices counted back from the newest one (age 0), then env columns.
+    age = torch.randint(buf.filled, (batch_size,), generator=g)
+    b = torch.randint(buf.B, (batch_size,), generator=g)
+    t = (buf.pos - 1 - age) % buf.T
+    k = torch.arange(n_step)
+    idx = (t[:, None] + k[None, :]) % buf.T  # (N, n)
+    written = k[None, :] <= age[:, None]
+    ended = buf.ended[idx, b[:, None]] & written
+    # alive_k: step t + k belongs to the window (no end strictly before it, and written).
+    before = torch.cumsum(ended.long(), dim=1) - ended.long()
+    alive = written & (before == 0)
+    L = alive.sum(dim=1)  # >= 1
+    disc = gamma ** k.to(torch.float32)
+    ret = (buf.reward[idx, b[:, None]] * disc[None, :] * alive).sum(dim=1)
+    last = (t + L - 1) % buf.T
+    return t, b, last, ret, torch.pow(torch.tensor(gamma), L.to(torch.float32))
+
+
 class SeqReplay:
     """Ring buffer of ``capacity_steps`` batched steps of ``width`` envs.
 
@@ -76,22 +101,7 @@ class SeqReplay:
         discount of each sampled transition (see the module docstring)."""
         if self.filled == 0:
             raise ValueError("sample from an empty replay")
-        g = self.generator
-        # Step indices counted back from the newest one (age 0), then env columns.
-        age = torch.randint(self.filled, (batch_size,), generator=g)
-        b = torch.randint(self.B, (batch_size,), generator=g)
-        t = (self.pos - 1 - age) % self.T
-        k = torch.arange(n_step)
-        idx = (t[:, None] + k[None, :]) % self.T  # (N, n)
-        written = k[None, :] <= age[:, None]
-        ended = self.ended[idx, b[:, None]] & written
-        # alive_k: step t + k belongs to the window (no end strictly before it, and written).
-        before = torch.cumsum(ended.long(), dim=1) - ended.long()
-        alive = written & (before == 0)
-        L = alive.sum(dim=1)  # >= 1
-        disc = gamma ** k.to(torch.float32)
-        ret = (self.reward[idx, b[:, None]] * disc[None, :] * alive).sum(dim=1)
-        last = (t + L - 1) % self.T
+        t, b, last, ret, discount = n_step_windows(self, batch_size, n_step, gamma)
         return {
             "obs": self.obs[t, b],
             "action": self.action[t, b],
@@ -100,7 +110,7 @@ class SeqReplay:
             "next_obs": self.next_obs[last, b],
             "next_mask": self.next_mask[last, b],
             "terminated": self.terminated[last, b].float(),
-            "discount": torch.pow(torch.tensor(gamma), L.to(torch.float32)),
+            "discount": discount,
         }
 
     def state_dict(self) -> dict[str, Any]:
