@@ -206,7 +206,8 @@ def next_lane0_actions(state: State) -> np.ndarray:
 
 
 def exploratory_actions(
-    kind: str, state: State, params: Params, mask: np.ndarray, rng: np.random.Generator
+    kind: str, state: State, params: Params, mask: np.ndarray, rng: np.random.Generator,
+    demo: np.ndarray | None = None,
 ) -> np.ndarray:
     """``(B,)`` exploratory actions drawn uniformly from the set ``kind``:
 
@@ -216,12 +217,15 @@ def exploratory_actions(
       vehicle (duplicates collapse: the draw is uniform over the distinct ones).
 
     Every returned action is valid (``mask`` true): the shield set is a subset of the valid
-    actions by construction, and ``K`` (nobody) is always valid.
+    actions by construction, and ``K`` (nobody) is always valid. ``demo``: the
+    ``safe_sequential`` actions of ``state`` when the caller has them already.
     """
     K = state.n_slots
     if kind == "valid":
         return cdqn.random_valid_actions(rng, mask)
-    cands = [np.full(state.batch_size, K), demonstrator_actions(state, params)]
+    if demo is None:
+        demo = demonstrator_actions(state, params)
+    cands = [np.full(state.batch_size, K), demo]
     if kind == "candidates":
         cands.append(next_lane0_actions(state))
     elif kind != "shield":
@@ -421,7 +425,7 @@ class DQfDTrainer(cdqn.CentralDQNTrainer):
         p, B = self.params, self.cfg.num_envs
         s = core.sample(p, core.keys_from_generator(rng, B))
         for _ in range(self.demos.T):
-            obs, mask = core.observation.central(s), core.observation.action_mask(s)
+            obs = core.observation.central(s)
             a = demonstrator_actions(s, p)
             s2, res = core.step(s, core.central_instructions(s, a), p)
             self.demos.add(obs, a, res.reward.astype(np.float32), res.terminated, s2.done,
@@ -429,7 +433,6 @@ class DQfDTrainer(cdqn.CentralDQNTrainer):
             if s2.done.any():
                 s2 = core.where(s2.done, core.sample(p, core.keys_from_generator(rng, B)), s2)
             s = s2
-            del mask
 
     def _pretrain(self) -> None:
         cfg = self.cfg
@@ -466,15 +469,17 @@ class DQfDTrainer(cdqn.CentralDQNTrainer):
         B = cfg.num_envs
         u = rng.random(2 * B)
         actions = cdqn.greedy_actions(self.q_values, obs, mask)
+        # The demonstrator's action of this state, computed once: labels, guide, exploration.
+        demo = demonstrator_actions(s, p)
         explores = u[:B] < eps
         if explores.any():
-            rand = exploratory_actions(cfg.explore, s, p, mask, rng)
+            rand = exploratory_actions(cfg.explore, s, p, mask, rng, demo)
             actions = np.where(explores, rand, actions)
         if guide > 0:
             guided = u[B:] < guide
             if guided.any():
-                actions = np.where(guided, demonstrator_actions(s, p), actions)
-        expert = demonstrator_actions(s, p) if cfg.demo_policy != "none" else actions
+                actions = np.where(guided, demo, actions)
+        expert = demo if cfg.demo_policy != "none" else actions
         s2, res = core.step(s, core.central_instructions(s, actions), p)
         obs2, mask2 = core.observation.central(s2), core.observation.action_mask(s2)
         self.buffer.add(obs, actions, res.reward.astype(np.float32), res.terminated, s2.done,
