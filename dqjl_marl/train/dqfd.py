@@ -62,6 +62,59 @@ DEMONSTRATORS = ("safe_sequential", "none")
 EXPLORE_SETS = ("valid", "shield", "candidates")
 
 
+def check_shared_dqfd_fields(cfg: Any):
+    """Check the keys both learning recipes have (this one and the per-agent
+    :class:`~dqjl_marl.train.marl_dqfd.MarlDQfDConfig`); returns the ``need`` checker for the
+    schema's own keys."""
+    from dqjl_marl.config import field_checker
+
+    need = field_checker(cfg)
+    need(cfg.seed >= 0, "seed", "an integer >= 0")
+    check_env_overrides(cfg.env_overrides)
+    need(cfg.episodes >= 1, "episodes", ">= 1")
+    need(cfg.num_envs >= 1, "num_envs", ">= 1")
+    need(cfg.embed_dim >= 4, "embed_dim", ">= 4")
+    need(len(cfg.hidden) >= 1 and min(cfg.hidden) >= 1, "hidden", "non-empty, sizes >= 1")
+    need(cfg.n_step >= 1, "n_step", ">= 1")
+    need(0.0 <= cfg.gamma <= 1.0, "gamma", "in [0, 1]")
+    need(0.0 < cfg.reward_scale < math.inf, "reward_scale", "> 0 and finite")
+    need(0.0 < cfg.lr < math.inf, "lr", "> 0 and finite")
+    need(cfg.batch_size >= 2, "batch_size", ">= 2")
+    need(cfg.buffer_size >= cfg.num_envs, "buffer_size", ">= num_envs")
+    need(cfg.learning_starts >= 0, "learning_starts", ">= 0")
+    need(cfg.updates_per_step >= 0, "updates_per_step", ">= 0")
+    need(cfg.target_update >= 1, "target_update", ">= 1")
+    need(cfg.grad_clip is None or 0 < cfg.grad_clip < math.inf, "grad_clip",
+         "null or > 0")
+    need(cfg.demo_transitions >= 0, "demo_transitions", ">= 0")
+    need(0.0 <= cfg.demo_ratio < 1.0, "demo_ratio", "in [0, 1)")
+    need(cfg.demo_policy != "none" or cfg.demo_transitions == 0, "demo_transitions",
+         "0 when demo_policy is none")
+    need(cfg.demo_transitions > 0 or cfg.demo_ratio == 0.0, "demo_ratio",
+         "0 when there are no demonstrations (demo_transitions: 0)")
+    need(cfg.demo_transitions > 0 or cfg.pretrain_updates == 0, "pretrain_updates",
+         "0 when there are no demonstrations")
+    need(0.0 <= cfg.margin < math.inf, "margin", ">= 0 and finite")
+    need(0.0 <= cfg.margin_weight < math.inf, "margin_weight", ">= 0 and finite")
+    need(cfg.pretrain_updates >= 0, "pretrain_updates", ">= 0")
+    need(0.0 <= cfg.dagger_weight < math.inf, "dagger_weight", ">= 0 and finite")
+    need(cfg.demo_policy != "none" or cfg.dagger_weight == 0.0, "dagger_weight",
+         "0 when demo_policy is none")
+    need(cfg.dagger_steps >= 1, "dagger_steps", ">= 1")
+    need(0.0 <= cfg.eps_start <= 1.0, "eps_start", "in [0, 1]")
+    need(0.0 <= cfg.eps_end <= 1.0, "eps_end", "in [0, 1]")
+    need(cfg.eps_steps >= 1, "eps_steps", ">= 1")
+    need(cfg.eval_episodes >= 0, "eval_episodes", ">= 0")
+    need(cfg.checkpoint_every >= 1, "checkpoint_every", ">= 1")
+    need(cfg.best_window >= 1, "best_window", ">= 1")
+    need(cfg.loss_log_every >= 1, "loss_log_every", ">= 1")
+    need(cfg.threads >= 1, "threads", ">= 1")
+    need(cfg.device == "cpu" or cfg.device.startswith("cuda"), "device",
+         "cpu or cuda[:N]")
+    need(bool(cfg.out_dir), "out_dir", "a non-empty path")
+    return need
+
+
 @dataclass(frozen=True)
 class DQfDConfig:
     """The learning recipe (see ``configs/train/best_central.yaml`` for every key)."""
@@ -119,56 +172,12 @@ class DQfDConfig:
         return ALGORITHM
 
     def __post_init__(self) -> None:
-        from dqjl_marl.config import field_checker
-
-        need = field_checker(self)
-        check_env_overrides(self.env_overrides)
-        need(self.episodes >= 1, "episodes", ">= 1")
-        need(self.num_envs >= 1, "num_envs", ">= 1")
-        need(self.embed_dim >= 4, "embed_dim", ">= 4")
-        need(len(self.hidden) >= 1 and min(self.hidden) >= 1, "hidden", "non-empty, sizes >= 1")
-        need(self.n_step >= 1, "n_step", ">= 1")
+        need = check_shared_dqfd_fields(self)
         need(0.0 <= self.td_weight < math.inf, "td_weight", ">= 0 and finite")
-        need(0.0 <= self.gamma <= 1.0, "gamma", "in [0, 1]")
-        need(0.0 < self.reward_scale < math.inf, "reward_scale", "> 0 and finite")
-        need(0.0 < self.lr < math.inf, "lr", "> 0 and finite")
-        need(self.batch_size >= 2, "batch_size", ">= 2")
-        need(self.buffer_size >= self.num_envs, "buffer_size", ">= num_envs")
-        need(self.learning_starts >= 0, "learning_starts", ">= 0")
-        need(self.updates_per_step >= 0, "updates_per_step", ">= 0")
-        need(self.target_update >= 1, "target_update", ">= 1")
-        need(self.grad_clip is None or 0 < self.grad_clip < math.inf, "grad_clip",
-             "null or > 0")
-        need(self.demo_transitions >= 0, "demo_transitions", ">= 0")
-        need(0.0 <= self.demo_ratio < 1.0, "demo_ratio", "in [0, 1)")
-        need(self.demo_policy != "none" or self.demo_transitions == 0, "demo_transitions",
-             "0 when demo_policy is none")
-        need(self.demo_transitions > 0 or self.demo_ratio == 0.0, "demo_ratio",
-             "0 when there are no demonstrations (demo_transitions: 0)")
-        need(self.demo_transitions > 0 or self.pretrain_updates == 0, "pretrain_updates",
-             "0 when there are no demonstrations")
-        need(0.0 <= self.margin < math.inf, "margin", ">= 0 and finite")
-        need(0.0 <= self.margin_weight < math.inf, "margin_weight", ">= 0 and finite")
-        need(self.pretrain_updates >= 0, "pretrain_updates", ">= 0")
-        need(0.0 <= self.dagger_weight < math.inf, "dagger_weight", ">= 0 and finite")
-        need(self.demo_policy != "none" or self.dagger_weight == 0.0, "dagger_weight",
-             "0 when demo_policy is none")
-        need(self.dagger_steps >= 1, "dagger_steps", ">= 1")
-        need(0.0 <= self.eps_start <= 1.0, "eps_start", "in [0, 1]")
-        need(0.0 <= self.eps_end <= 1.0, "eps_end", "in [0, 1]")
-        need(self.eps_steps >= 1, "eps_steps", ">= 1")
         need(0.0 <= self.guide_start <= 1.0, "guide_start", "in [0, 1]")
         need(self.guide_steps >= 1, "guide_steps", ">= 1")
         need(self.demo_policy != "none" or self.guide_start == 0.0, "guide_start",
              "0 when demo_policy is none")
-        need(self.eval_episodes >= 0, "eval_episodes", ">= 0")
-        need(self.checkpoint_every >= 1, "checkpoint_every", ">= 1")
-        need(self.best_window >= 1, "best_window", ">= 1")
-        need(self.loss_log_every >= 1, "loss_log_every", ">= 1")
-        need(self.threads >= 1, "threads", ">= 1")
-        need(self.device == "cpu" or self.device.startswith("cuda"), "device",
-             "cpu or cuda[:N]")
-        need(bool(self.out_dir), "out_dir", "a non-empty path")
 
 
 def is_dqfd_mapping(data: Any) -> bool:

@@ -45,7 +45,7 @@ import numpy as np
 import torch
 
 from dqjl_marl import core
-from dqjl_marl.config import ConfigError, field_checker, from_mapping, override, read_yaml, to_dict
+from dqjl_marl.config import ConfigError, from_mapping, override, read_yaml, to_dict
 from dqjl_marl.train import central_dqn as cdqn
 from dqjl_marl.train import checkpoint as ckpt
 from dqjl_marl.train.agent_dqfd import (
@@ -57,8 +57,7 @@ from dqjl_marl.train.agent_dqfd import (
 )
 from dqjl_marl.train.agent_networks import AgentQPolicy, greedy_yields
 from dqjl_marl.train.agent_replay import AgentReplay
-from dqjl_marl.train.config import check_env_overrides
-from dqjl_marl.train.dqfd import linear
+from dqjl_marl.train.dqfd import check_shared_dqfd_fields, linear
 
 ALGORITHM = "marl_dqfd"
 GROUP = "vehicle"
@@ -117,52 +116,9 @@ class MarlDQfDConfig:
         return ALGORITHM
 
     def __post_init__(self) -> None:
-        need = field_checker(self)
-        check_env_overrides(self.env_overrides)
-        need(self.seed >= 0, "seed", "an integer >= 0")
-        need(self.episodes >= 1, "episodes", ">= 1")
-        need(self.num_envs >= 1, "num_envs", ">= 1")
-        need(self.embed_dim >= 4, "embed_dim", ">= 4")
-        need(len(self.hidden) >= 1 and min(self.hidden) >= 1, "hidden", "non-empty, sizes >= 1")
-        need(self.n_step >= 1, "n_step", ">= 1")
-        need(0.0 <= self.gamma <= 1.0, "gamma", "in [0, 1]")
-        need(0.0 < self.reward_scale < math.inf, "reward_scale", "> 0 and finite")
-        need(0.0 < self.lr < math.inf, "lr", "> 0 and finite")
-        need(self.batch_size >= 2, "batch_size", ">= 2")
-        need(self.buffer_size >= self.num_envs, "buffer_size", ">= num_envs")
-        need(self.learning_starts >= 0, "learning_starts", ">= 0")
-        need(self.updates_per_step >= 0, "updates_per_step", ">= 0")
-        need(self.target_update >= 1, "target_update", ">= 1")
-        need(self.grad_clip is None or 0 < self.grad_clip < math.inf, "grad_clip",
-             "null or > 0")
-        need(self.demo_transitions >= 0, "demo_transitions", ">= 0")
-        need(0.0 <= self.demo_ratio < 1.0, "demo_ratio", "in [0, 1)")
-        need(self.demo_policy != "none" or self.demo_transitions == 0, "demo_transitions",
-             "0 when demo_policy is none")
-        need(self.demo_transitions > 0 or self.demo_ratio == 0.0, "demo_ratio",
-             "0 when there are no demonstrations (demo_transitions: 0)")
-        need(self.demo_transitions > 0 or self.pretrain_updates == 0, "pretrain_updates",
-             "0 when there are no demonstrations")
-        need(0.0 <= self.margin < math.inf, "margin", ">= 0 and finite")
-        need(0.0 <= self.margin_weight < math.inf, "margin_weight", ">= 0 and finite")
-        need(self.pretrain_updates >= 0, "pretrain_updates", ">= 0")
-        need(0.0 <= self.dagger_weight < math.inf, "dagger_weight", ">= 0 and finite")
-        need(self.demo_policy != "none" or self.dagger_weight == 0.0, "dagger_weight",
-             "0 when demo_policy is none")
+        need = check_shared_dqfd_fields(self)
         need(self.demo_policy != "none" or self.explore != "safe", "explore",
              "valid when demo_policy is none (safe exploration asks safe_sequential)")
-        need(self.dagger_steps >= 1, "dagger_steps", ">= 1")
-        need(0.0 <= self.eps_start <= 1.0, "eps_start", "in [0, 1]")
-        need(0.0 <= self.eps_end <= 1.0, "eps_end", "in [0, 1]")
-        need(self.eps_steps >= 1, "eps_steps", ">= 1")
-        need(self.eval_episodes >= 0, "eval_episodes", ">= 0")
-        need(self.checkpoint_every >= 1, "checkpoint_every", ">= 1")
-        need(self.best_window >= 1, "best_window", ">= 1")
-        need(self.loss_log_every >= 1, "loss_log_every", ">= 1")
-        need(self.threads >= 1, "threads", ">= 1")
-        need(self.device == "cpu" or self.device.startswith("cuda"), "device",
-             "cpu or cuda[:N]")
-        need(bool(self.out_dir), "out_dir", "a non-empty path")
 
 
 def is_marl_dqfd_mapping(data: Any) -> bool:
