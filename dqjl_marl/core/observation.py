@@ -138,22 +138,23 @@ def local(state: State, params: Params) -> np.ndarray:
 def _local_many(state: State, params: Params) -> np.ndarray:
     """:func:`local` for ``B > 1``: the same numbers with one ``searchsorted`` instead of four.
 
-    The own-lane search of an on-segment vehicle queries its own key, which is in the sorted
-    key array: its ``left`` / ``right`` positions are the first / one past the last position of
-    the run of keys equal to it (ties only after a collision), found by two accumulations.
-    Only departed vehicles (whose key is not in the array) search their own lane; every
-    vehicle searches the other lane (``left`` only). Neighbour attributes are gathered from
-    1-d arrays with ``take``. ``tests/core/test_fast_paths.py`` checks this path against
-    the single-env one (:func:`local` at ``B = 1``), row by row and bit for bit.
+    An on-segment vehicle's own-lane neighbours are next to it in the sorted key array: its
+    ``left`` / ``right`` search positions are the first / one past the last position of the
+    run of keys equal to its own (its own position and the next one, unless vehicles overlap
+    exactly after a collision; the runs are then found by two accumulations). Only departed
+    vehicles (whose key is not in the array) search their own lane; every vehicle searches the
+    other lane (``left`` only). Neighbour attributes are gathered from 1-d arrays with
+    ``take``. ``tests/core/test_fast_paths.py`` checks this path against the single-env one
+    (:func:`local` at ``B = 1``), row by row and bit for bit.
     """
     x, ln, v, z, length = state.x, state.lane, state.v, state.z, state.length
     B, K = x.shape
     N = B * K
     L = params.road_length
     span = lane_span(L)
-    sorted_at = (state.order + (np.arange(B) * K)[:, None]).ravel()
-    act = state.real & ~state.departed
-    act_f = act.ravel().take(sorted_at)
+    lo = (np.arange(B) * K)[:, None]
+    sorted_at = (state.order + lo).ravel()
+    act_f = (state.real & ~state.departed).ravel().take(sorted_at)
     lane_f = ln.ravel().take(sorted_at)
     xs = x.ravel().take(sorted_at)
     offset = (np.arange(B) * (4.0 * span))[:, None]
@@ -164,24 +165,30 @@ def _local_many(state: State, params: Params) -> np.ndarray:
     rear_f = xs - length.ravel().take(sorted_at)
     vs, zs = v.ravel().take(sorted_at), z.ravel().take(sorted_at)
 
-    # own lane: runs of equal keys (searchsorted left = run start, right = run end + 1)
+    # own lane: searchsorted left / right of an on-segment vehicle's own key
     idx = np.arange(N)
-    new_run = np.empty(N, dtype=bool)
-    new_run[0] = True
-    np.not_equal(flat[1:], flat[:-1], out=new_run[1:])
-    run_start = np.maximum.accumulate(np.where(new_run, idx, 0))
-    run_last = np.empty(N, dtype=bool)
-    run_last[-1] = True
-    run_last[:-1] = new_run[1:]
-    run_end = np.minimum.accumulate(np.where(run_last, idx, N)[::-1])[::-1]
     pos = np.empty(N, dtype=np.int64)
     pos[sorted_at] = idx  # slot -> sorted position
-    lo = (np.arange(B) * K)[:, None]
+    pos = pos.reshape(B, K)
+    tie = flat[1:] == flat[:-1]
+    tie &= act_f[1:]
+    if np.count_nonzero(tie):  # equal keys (exact overlaps): the ends of their runs
+        new_run = np.ones(N, dtype=bool)
+        new_run[1:] = ~tie
+        run_start = np.maximum.accumulate(np.where(new_run, idx, 0))
+        run_last = np.ones(N, dtype=bool)
+        run_last[:-1] = new_run[1:]
+        run_end = np.minimum.accumulate(np.where(run_last, idx, N)[::-1])[::-1]
+        own_left, own_right = run_start.take(pos), run_end.take(pos) + 1
+    else:
+        own_left, own_right = pos, pos + 1
     # a padding slot (x = 0, lane 0) would find the row's first position on both sides
-    own_left = np.where(state.real, run_start[pos].reshape(B, K), lo)
-    own_right = np.where(state.real, (run_end[pos] + 1).reshape(B, K), lo)
+    pad = ~state.real
+    if np.count_nonzero(pad):
+        own_left = np.where(pad, lo, own_left)
+        own_right = np.where(pad, lo, own_right)
     gone = state.real & state.departed  # their own key is not in the array: search
-    if gone.any():
+    if np.count_nonzero(gone):
         g = np.flatnonzero(gone)
         q = (ln * span + x + offset).ravel()[g]
         own_left.ravel()[g] = np.searchsorted(flat, q, side="left")
@@ -189,23 +196,42 @@ def _local_many(state: State, params: Params) -> np.ndarray:
     # the other lane: first key >= q
     other = (1 - ln).astype(np.float64)
     other_left = np.searchsorted(flat, ((other * span + x) + offset).ravel()).reshape(B, K)
-    own0 = ln == 0
-    # (lane, B, K): leaders and followers in lane 0 and lane 1
-    leads = np.stack((np.where(own0, own_right, other_left), np.where(own0, other_left, own_right)))
-    follows = np.stack((np.where(own0, own_left, other_left), np.where(own0, other_left, own_left)))
+    # (lane, B, K) search positions of the leaders and followers in lane 0 and lane 1: the own
+    # lane's where ln == 0, else the other lane's (integer arithmetic, cheaper than np.where)
+    in1 = ln.astype(np.int64)  # lane 0 or 1
+    leads = np.empty((2, B, K), dtype=np.int64)
+    follows = np.empty((2, B, K), dtype=np.int64)
+    for lane_pos, own in ((leads, own_right), (follows, own_left)):
+        d = np.subtract(other_left, own, out=lane_pos[1])
+        d *= in1  # other - own where in lane 1, else 0
+        np.add(own, d, out=lane_pos[0])  # lane 0: own (in lane 0), other (in lane 1)
+        np.subtract(other_left, d, out=lane_pos[1])  # lane 1: other, own
     follows -= 1
 
-    out = np.zeros((B, K, LOCAL_DIM), dtype=np.float32)
-    for j, c in enumerate((x, ln, v, z, state.b_star, length)):
+    out = np.empty((B, K, LOCAL_DIM), dtype=np.float32)
+    # (bools go in as int8: the same 0 / 1, ~3x cheaper to cast)
+    for j, c in enumerate((x, ln, v, z.view(np.int8), state.b_star, length)):
         out[..., j] = c
+    hi = lo + K
     for which, p in enumerate((leads, follows)):
-        inside = (p >= lo) & (p < lo + K)
-        np.minimum(np.maximum(p, 0), N - 1, out=p)
-        found = inside & (code_f.take(p) == _LANES)
-        gap = (rear_f.take(p) - x) if which == 0 else ((x - length) - xs.take(p))
+        inside = p >= lo
+        inside &= p < hi
+        np.clip(p, 0, N - 1, out=p)
+        found = code_f.take(p) == _LANES
+        found &= inside
+        if which == 0:
+            gap = rear_f.take(p)
+            gap -= x
+        else:
+            gap = xs.take(p)
+            np.subtract(x - length, gap, out=gap)
         gap = np.where(found, gap, L)
-        dv = np.where(found, vs.take(p) - v, 0.0)
-        zz = found & zs.take(p)
+        dv = vs.take(p)
+        dv -= v
+        dv = np.where(found, dv, 0.0)
+        zz = zs.take(p)
+        zz &= found
+        zz = zz.view(np.int8)
         for lane in (0, 1):
             col = CENTRAL_DIM + 6 * lane + 3 * which
             out[..., col] = gap[lane]
@@ -214,7 +240,8 @@ def _local_many(state: State, params: Params) -> np.ndarray:
     col = CENTRAL_DIM + 12
     out[..., col] = x - length - state.emv_x[:, None]
     out[..., col + 1] = state.emv_v[:, None]
-    out *= state.real[..., None]
+    # (a float32 mask: a bool one is cast inside the loop, ~3x slower)
+    out *= state.real[..., None].astype(np.float32)
     return out
 
 
