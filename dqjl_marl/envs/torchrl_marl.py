@@ -368,6 +368,60 @@ class DQJLMultiAgentEnv(EnvBase):
         )
         return self._td(out)
 
+    def _reset_proc_data(
+        self, tensordict: TensorDictBase | None, tensordict_reset: TensorDictBase
+    ) -> TensorDictBase:
+        """TorchRL's processing of :meth:`_reset`'s output; a partial reset is merged row-wise.
+
+        ``EnvBase`` merges a partial reset (root ``_reset`` mask) with ``torch.where`` over every
+        entry and every row (~1.3 ms a step at ``B = 1024``, where ~40 rows finish a step).
+        Here each entry of ``tensordict`` is copied and only the reset rows are written (from
+        ``tensordict_reset``, 0 for entries it lacks, as TorchRL pads): the same tensordict,
+        entries replaced, not written in place (they are shared with the step's ``"next"``).
+        TorchRL's ``ParallelEnv`` overrides this method too. Anything else (no or a full
+        ``_reset``, dtypes that ``torch.where`` would promote, non-tensor or lazy entries)
+        takes ``EnvBase``'s path; ``tests/envs/test_env_torchrl_marl.py`` compares the two.
+        """
+        rows = self._reset_rows(tensordict, tensordict_reset)
+        if rows is None:
+            return super()._reset_proc_data(tensordict, tensordict_reset)
+        self._complete_done(self.full_done_spec, tensordict_reset)  # as EnvBase
+        self._reset_check_done(tensordict, tensordict_reset)
+        for key in self.reset_keys:  # then torchrl.envs.utils._update_during_reset's work
+            tensordict.pop(key, None)
+        fresh = dict(tensordict_reset.items(include_nested=True, leaves_only=True))
+        for key, old in list(tensordict.items(include_nested=True, leaves_only=True)):
+            src = fresh.pop(key, None)
+            tensordict.set(key, old.index_fill(0, rows, 0) if src is None
+                           else old.index_copy(0, rows, src.index_select(0, rows)))
+        for key, src in fresh.items():  # entries only the reset has: zero in the other rows
+            new = torch.zeros_like(src).index_copy_(0, rows, src.index_select(0, rows))
+            tensordict.set(key, new)
+        return tensordict
+
+    def _reset_rows(
+        self, tensordict: TensorDictBase | None, tensordict_reset: TensorDictBase
+    ) -> torch.Tensor | None:
+        """The reset rows of a partial reset that :meth:`_reset_proc_data` merges, else None."""
+        if tensordict is None or type(tensordict) is not TensorDict or tensordict.is_locked:
+            return None
+        reset = tensordict.get("_reset", None)
+        if not isinstance(reset, torch.Tensor) or reset.dtype != torch.bool \
+                or reset.shape != (*self.batch_size, 1) or bool(reset.all()):
+            return None
+        old = {}
+        for td, leaves in ((tensordict, old), (tensordict_reset, None)):
+            for key, value in td.items(include_nested=True):
+                if isinstance(value, torch.Tensor):
+                    if leaves is not None:
+                        leaves[key] = value
+                    elif key in old and (old[key].dtype != value.dtype
+                                         or old[key].shape != value.shape):
+                        return None  # torch.where would promote or broadcast
+                elif type(value) is not TensorDict:
+                    return None  # lazy stacks, non-tensor data, ...
+        return torch.nonzero(reset.reshape(-1)).squeeze(-1)
+
     def _set_seed(self, seed: int | None) -> None:
         self._rng = np.random.default_rng(seed)
 

@@ -145,3 +145,64 @@ def test_rho_only_connected_vehicles_are_agents():
     s = env.state
     np.testing.assert_array_equal(td["vehicle", "mask"].numpy(), s.real & s.connected)
     assert (s.real & ~s.connected).any() and td["vehicle", "mask"].any(dim=1).all()
+
+
+def test_partial_reset_merge_is_torchrls():
+    """The env merges a partial reset row by row (``_reset_proc_data``); the tensordicts are
+    those of ``EnvBase``'s ``torch.where`` merge, entry by entry and bit for bit, through
+    ``step_and_maybe_reset`` and through ``reset`` of a ``step_mdp`` tensordict with
+    entries of its own (zeroed in the reset rows, as TorchRL pads), and the step's ``"next"``
+    entries keep the final observations."""
+    from torchrl.envs import EnvBase
+    from torchrl.envs.utils import step_mdp
+
+    class Plain(DQJLMultiAgentEnv):
+        _reset_proc_data = EnvBase._reset_proc_data
+
+    class Counted(DQJLMultiAgentEnv):  # counts the resets merged row by row
+        merged = 0
+
+        def _reset_rows(self, tensordict, tensordict_reset):
+            rows = super()._reset_rows(tensordict, tensordict_reset)
+            self.merged += rows is not None
+            return rows
+
+    kw = {"batch_size": 12, "seed": 4, "rho": 0.7}
+    envs = (Counted(**kw), Plain(**kw))
+    tds = [e.reset() for e in envs]
+    gen = torch.Generator().manual_seed(0)
+    n_partial = 0
+
+    def same(a, b):
+        assert set(a.keys(True, True)) == set(b.keys(True, True))
+        for k in b.keys(True, True):
+            x, y = a.get(k), b.get(k)
+            assert x.dtype == y.dtype and x.shape == y.shape and torch.equal(x, y), k
+
+    for t in range(40):
+        actions = (torch.rand((12, K), generator=gen) < 0.1).long()
+        extra = torch.rand((12, K, 3), generator=gen)
+        outs, nxts = [], []
+        for e, td in zip(envs, tds, strict=True):
+            td = td.clone(False)
+            td["vehicle", "action"] = actions
+            if t % 2:
+                td["vehicle", "extra"] = extra
+                out = e.step(td)
+                nxt = step_mdp(out, exclude_action=True)
+                nxt["_reset"] = out["next", "done"].clone()
+                next_obs = out["next", "vehicle", "observation"].clone()
+                nxt = e.reset(nxt)
+                assert torch.equal(out["next", "vehicle", "observation"], next_obs)
+                del nxt["vehicle", "extra"]
+            else:
+                out, nxt = e.step_and_maybe_reset(td)
+            outs.append(out)
+            nxts.append(nxt)
+        same(*outs)
+        same(*nxts)
+        assert "_reset" not in nxts[0].keys()
+        done = outs[0]["next", "done"]
+        n_partial += bool(done.any() and not done.all())
+        tds = nxts
+    assert n_partial >= 8 and envs[0].merged >= n_partial, (n_partial, envs[0].merged)
