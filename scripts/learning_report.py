@@ -57,14 +57,17 @@ def row(name: str, m: dict, base: dict, reps: int = 1) -> str:
     siren = np.tile(base["siren"]["emv_passing_time"], reps)
     safe = np.tile(base["safe_sequential"]["return"], reps)
     emv = m["emv_passing_time"]
-    return (f"| {name} | {cell(emv, 2)} | {reduction(siren, emv)} | "
+    # Passing time is NaN where the EMV never gets through (blocked for good by a stopped lane-0
+    # vehicle that finds no gap: docs/model.md §15); its mean covers the other episodes only.
+    passes = 100.0 * np.isfinite(emv).mean()
+    return (f"| {name} | {cell(emv, 2)} | {passes:.1f} | {reduction(siren, emv)} | "
             f"{cell(100 * m['collided'], 2)} | {cell(m['return'])} | "
             f"{cell(m['return'] - safe)} |")
 
 
 def table(ev: Path) -> None:
-    head = ("| policy | EMV passing time [s] | vs siren [%] | collisions [%] | return | "
-            "return − safe_sequential |\n|---|---|---|---|---|---|")
+    head = ("| policy | EMV passing time [s] | EMV passes [%] | vs siren [%] | collisions [%] | "
+            "return | return − safe_sequential |\n|---|---|---|---|---|---|---|")
     for model in MODELS:
         base = {p: load(ev, model, p) for p in ("none", "siren", "safe_sequential", "all_now")}
         if base["siren"] is None or base["safe_sequential"] is None:

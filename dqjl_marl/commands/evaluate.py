@@ -39,7 +39,12 @@ def register(app: typer.Typer) -> None:
         """Evaluate a policy on a suite; writes episodes.csv, summary.{json,md}, cells.csv."""
         with user_errors():
             from dqjl_marl.config import parse_overrides
-            from dqjl_marl.experiments.evaluate import TABLE_HEADER, evaluate, table_row
+            from dqjl_marl.experiments.evaluate import (
+                TABLE_HEADER,
+                TABLE_SEPARATOR,
+                evaluate,
+                table_row,
+            )
 
             res = evaluate(
                 policy, suite, out=out, workers=workers, shield=shield, preset=preset,
@@ -49,7 +54,7 @@ def register(app: typer.Typer) -> None:
                 executor=_ray(workers, ray_address) if executor == "ray" else executor,
             )
             typer.echo(TABLE_HEADER)
-            typer.echo("|" + "---|" * 8)
+            typer.echo(TABLE_SEPARATOR)
             typer.echo(table_row(res.summary["meta"]["policy"], res.summary["overall"]))
             typer.echo(f"wrote {res.out} ({res.computed_shards} shard(s) computed)")
 

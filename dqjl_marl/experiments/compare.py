@@ -17,6 +17,7 @@ from dqjl_marl.config import ConfigError
 from dqjl_marl.experiments.evaluate import (
     OVERALL_CELL,
     TABLE_HEADER,
+    TABLE_SEPARATOR,
     _atomic_write,
     _stats,
     cell_rows_csv,
@@ -105,7 +106,7 @@ def compare(
         f"{len(common)} scenarios finished by every policy; means with 95% CI half-widths.",
         "",
         TABLE_HEADER,
-        "|" + "---|" * 8,
+        TABLE_SEPARATOR,
     ]
     lines += [table_row(lab, result["policies"][lab]["overall"]) for lab in labels]
     _atomic_write(out / "compare.md", "\n".join(lines) + "\n")
@@ -173,7 +174,7 @@ def time_space_runs(runs, labels, suite, index: int):
 
 def overall_table(result: dict[str, Any]) -> str:
     """The overall comparison table (markdown)."""
-    lines = [TABLE_HEADER, "|" + "---|" * 8]
+    lines = [TABLE_HEADER, TABLE_SEPARATOR]
     lines += [table_row(k, v["overall"]) for k, v in result["policies"].items()]
     return "\n".join(lines)
 

@@ -448,15 +448,24 @@ def _fmt(s: dict[str, float], digits: int = 2, scale: float = 1.0) -> str:
 
 
 TABLE_HEADER = (
-    "| policy | n | EMV passing time [s] | reduction vs siren [%] | clear time [s] |"
-    " collision rate [%] | vehicle delay [s] | return |"
+    "| policy | n | EMV passing time [s] | EMV passes [%] | reduction vs siren [%] |"
+    " clear time [s] | collision rate [%] | vehicle delay [s] | return |"
 )
+TABLE_SEPARATOR = "|" + "---|" * 9
+
+
+def passes_pct(st: dict[str, Any]) -> str:
+    """Share of the episodes in which the EMV gets through. The passing time is NaN where it
+    never does (a stopped lane-0 vehicle that finds no gap blocks it for good: docs/model.md
+    §15), and its mean covers the other episodes only, so a table shows both."""
+    n = st["n"]
+    return f"{100.0 * st['emv_passing_time']['n'] / n:.1f}" if n else "-"
 
 
 def table_row(label: str, st: dict[str, Any]) -> str:
     red = st.get("emv_reduction_vs_siren")
     return (
-        f"| {label} | {st['n']} | {_fmt(st['emv_passing_time'])} | "
+        f"| {label} | {st['n']} | {_fmt(st['emv_passing_time'])} | {passes_pct(st)} | "
         f"{_fmt(red, 1) if red else '-'} | {_fmt(st['clear_time'])} | "
         f"{_fmt(st['collided'], 1, 100.0)} | {_fmt(st['vehicle_delay'])} | "
         f"{_fmt(st['return'], 0)} |"
@@ -473,13 +482,13 @@ def write_summary(out: Path, summary: dict[str, Any]) -> None:
         "Means with 95% confidence half-widths over scenarios.",
         "",
         TABLE_HEADER,
-        "|" + "---|" * 8,
+        TABLE_SEPARATOR,
         table_row("overall", summary["overall"]),
         "",
         "## Per cell",
         "",
         TABLE_HEADER.replace("| policy |", "| cell (spacing m/veh, v_b m/s) |"),
-        "|" + "---|" * 8,
+        TABLE_SEPARATOR,
     ]
     for c in summary["cells"]:
         name = f"{c['cell']} ({c['spacing']}, {c['v_b']})" if c["v_b"] is not None else "all"

@@ -156,3 +156,17 @@ def test_compare_refuses_mismatched_suites(tmp_path):
     r = runner.invoke(app, ["compare", "-r", str(tmp_path / "a"), "-r", str(tmp_path / "b"),
                             "-o", str(tmp_path / "c")])
     assert r.exit_code == 2
+
+
+def test_table_row_reports_the_share_of_episodes_in_which_the_emv_passes():
+    # The passing time's mean covers only the episodes in which the EMV gets through; the
+    # table says how many that is (siren on `realistic` passes in under half of them).
+    from dqjl_marl.experiments.evaluate import TABLE_HEADER, TABLE_SEPARATOR, _stats, table_row
+
+    rows = [{"index": i, "emv_passing_time": t, "clear_time": 1.0, "collided": 0.0,
+             "vehicle_delay": 0.0, "return": -1.0, "n_instructed": 0}
+            for i, t in enumerate([20.0, float("nan"), 22.0, float("nan")])]
+    row = table_row("x", _stats(rows, None))
+    assert row.split("|")[3].strip() == "21.00 ± 12.71"
+    assert row.split("|")[4].strip() == "50.0"
+    assert len(TABLE_HEADER.split("|")) == len(row.split("|")) == len(TABLE_SEPARATOR.split("|"))
