@@ -196,12 +196,24 @@ def coerce(value: Any, tp: Any, key: str, source: str | None = None) -> Any:
     raise bad
 
 
+def ignored_keys(cls: type) -> frozenset[str]:
+    """The keys a schema accepts and ignores: its ``IGNORED_KEYS`` class attribute (none unless
+    it has one). A schema that was split keeps loading the files written before the split (a
+    run folder's ``config.yaml``, a checkpoint's config) this way; the keys have no effect."""
+    return frozenset(getattr(cls, "IGNORED_KEYS", ()))
+
+
 def from_mapping(
     cls: type[T], data: Mapping[str, Any], source: str | None = None, prefix: str = ""
 ) -> T:
-    """Build dataclass ``cls`` from ``data``: every field required, no unknown keys."""
+    """Build dataclass ``cls`` from ``data``: every field required, no unknown keys.
+
+    Keys in ``cls.IGNORED_KEYS`` (a schema's keys of an older version that no longer have an
+    effect, see :func:`ignored_keys`) are accepted and dropped."""
     hints = typing.get_type_hints(cls)
     names = [f.name for f in dataclasses.fields(cls) if f.init]
+    ignored = ignored_keys(cls)
+    data = {k: v for k, v in data.items() if k not in ignored}
     unknown = sorted(set(data) - set(names))
     if unknown:
         raise ConfigError(
@@ -228,13 +240,17 @@ def override(
     """Return ``obj`` (a dataclass) with ``updates`` applied, validated like a file.
 
     Dotted keys (``optim.lr``) reach into nested dataclasses; errors name the full dotted key.
+    Keys the schema ignores (:func:`ignored_keys`) are dropped.
     """
     hints = typing.get_type_hints(type(obj))
     names = [f.name for f in dataclasses.fields(obj) if f.init]
+    ignored = ignored_keys(type(obj))
     nested: dict[str, dict[str, Any]] = {}
     flat: dict[str, Any] = {}
     for key, value in updates.items():
         head, _, tail = key.partition(".")
+        if head in ignored:
+            continue
         if head not in names:
             raise ConfigError(
                 f"unknown config key {prefix + key!r} ({source}); valid keys: {', '.join(names)}"
