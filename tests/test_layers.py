@@ -141,15 +141,7 @@ def _cycles(graph: dict[str, set[str]]) -> list[list[str]]:
 
 #: Cycles known to be removed by work in progress, each with its reason. The modules of a cycle
 #: must all be listed here for it to pass; delete the entry once the cycle is gone.
-KNOWN_CYCLES: dict[frozenset[str], str] = {
-    frozenset({
-        "dqjl_marl.train.central_dqn", "dqjl_marl.train.config", "dqjl_marl.train.dqfd",
-        "dqjl_marl.train.marl", "dqjl_marl.train.marl_config", "dqjl_marl.train.updaters",
-        "dqjl_marl.train.marl_dqfd", "dqjl_marl.train.agent_dqfd",
-    }): "recipe loading dispatches to the trainers' config schemas (train/config.py <-> "
-        "marl_config.py, trainers <-> config); the trainer base and algorithm registry "
-        "(issue 13, item 2) puts each schema beside its algorithm and removes it",
-}
+KNOWN_CYCLES: dict[frozenset[str], str] = {}
 
 
 def test_no_import_cycle():

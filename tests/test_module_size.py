@@ -18,9 +18,6 @@ MAX_FUNCTION_LINES = 80
 
 #: Long modules whose split is another piece of work in progress.
 PENDING_MODULES = {
-    "dqjl_marl/train/central_dqn.py": "the trainer base and algorithm registry (issue 13, item 2)",
-    "dqjl_marl/train/marl.py": "the trainer base and algorithm registry (issue 13, item 2)",
-    "dqjl_marl/train/dqfd.py": "the trainer base and algorithm registry (issue 13, item 2)",
     "dqjl_marl/experiments/evaluate.py": "517 lines; its resumable-folder locking is being "
                                          "reworked (issue 14)",
 }

@@ -1,5 +1,6 @@
-"""``dqjl train``: train the centralized DQN family (docs/model.md §10) or a multi-agent learner
-(``configs/train/marl_*.yaml``: a recipe with a ``learner`` key) from a recipe, or resume a run."""
+"""``dqjl train``: train any registered algorithm (:mod:`dqjl_marl.train.registry`: the
+centralized DQN family of docs/model.md §10, the multi-agent learners, the learning recipes)
+from a recipe, or resume a run."""
 
 from __future__ import annotations
 
@@ -28,23 +29,19 @@ def train_command(
     """Train a DQN-family controller or a multi-agent learner (IQL, VDN, QMIX, MAPPO, IPPO);
     writes a run folder (config, metrics, checkpoints, eval)."""
     with user_errors():
-        from dqjl_marl.config import ConfigError, parse_overrides, read_yaml, to_dict
-        from dqjl_marl.train.central_dqn import TrainingInterrupted
+        from dqjl_marl.config import ConfigError, parse_overrides
+        from dqjl_marl.train import registry
+        from dqjl_marl.train.base import TrainingInterrupted
         from dqjl_marl.train.checkpoint import CheckpointError
-        from dqjl_marl.train.config import load_config, trainer_module
 
         ov = parse_overrides(overrides or [])
         if (config is None) == (resume is None):
             raise ConfigError("give exactly one of --config RECIPE or --resume RUN_DIR")
         try:
             if resume is not None:
-                cfg_file = Path(resume) / "config.yaml"
-                if not cfg_file.is_file():
-                    raise ValueError(f"{resume} is not a training run folder (no config.yaml)")
-                out = trainer_module(read_yaml(cfg_file)).resume(resume, ov)
+                out = registry.resume(resume, ov)
             else:
-                cfg = load_config(config, ov)
-                out = trainer_module(to_dict(cfg)).train(cfg, run_dir)
+                out = registry.train(registry.load_config(config, ov), run_dir)
         except TrainingInterrupted as exc:
             typer.secho(
                 f"interrupted: checkpoint saved; continue with `dqjl train --resume {exc.run_dir}`",

@@ -51,7 +51,7 @@ def variants_command(
             summary = summarize_comparison(out, recipe, names or list(VARIANTS), seed_list)
         else:
             from dqjl_marl.experiments.executor import make_executor
-            from dqjl_marl.train.central_dqn import TrainingInterrupted
+            from dqjl_marl.train.base import TrainingInterrupted
 
             ex = make_executor(executor, workers=workers, address=ray_address)
             try:

@@ -192,7 +192,7 @@ def profile_path(name_or_path: str | Path) -> Path:
 def load_profile(name_or_path: str | Path) -> Profile:
     """Load a profile strictly and check that its recipes and suites exist."""
     from dqjl_marl.suites import load_suite
-    from dqjl_marl.train.config import recipe_path
+    from dqjl_marl.train.registry import recipe_path
 
     path = profile_path(name_or_path)
     prof = from_mapping(Profile, read_yaml(path), source=str(path))

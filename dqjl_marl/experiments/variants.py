@@ -25,7 +25,7 @@ if TYPE_CHECKING:
 
 def job_config(recipe: str, variant: str, seed: int, episodes: int | None,
                extra: dict[str, Any]):
-    from dqjl_marl.train.config import load_config
+    from dqjl_marl.train.registry import load_config
 
     ov = {"seed": seed, "progress": False, **extra}
     if episodes is not None:

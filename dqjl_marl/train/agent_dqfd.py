@@ -15,7 +15,7 @@ from dqjl_marl import core
 from dqjl_marl.core.params import Params
 from dqjl_marl.policies.safe_sequential import safe_instructions
 from dqjl_marl.train.agent_networks import greedy_yields, make_agent_network
-from dqjl_marl.train.dqfd import DQfDUpdater
+from dqjl_marl.train.dqfd_learner import DQfDUpdater
 
 EXPLORE_SETS = ("safe", "valid")
 
@@ -89,8 +89,9 @@ def td_targets(
 
 class AgentDQfDUpdater(DQfDUpdater):
     """Per-agent n-step Double-DQN TD loss (Huber, over the acting agents) + the margin loss;
-    the optimizer step, target updates and state of :class:`~dqjl_marl.train.dqfd.DQfDUpdater`
-    (its target network is built by this module's :func:`make_network`)."""
+    the optimizer step, target updates and state of
+    :class:`~dqjl_marl.train.dqfd_learner.DQfDUpdater` (its target network is built by this
+    module's :func:`make_network`)."""
 
     @staticmethod
     def make_target(cfg: Any, params: Params) -> nn.Module:

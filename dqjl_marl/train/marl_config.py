@@ -1,21 +1,25 @@
-"""The multi-agent recipe schema (``configs/train/marl_*.yaml``), loaded strictly.
+"""The multi-agent recipe schemas (``configs/train/marl_*.yaml``), one per learner, loaded
+strictly by :func:`dqjl_marl.train.registry.load_config`.
 
-A recipe with a ``learner`` key is a multi-agent recipe (:func:`is_marl_mapping`); every key is
-required, unknown or missing keys are errors naming the key and the file, exactly as for the
-centralized :class:`~dqjl_marl.train.config.TrainConfig`. Keys of the other learner family
-(PPO keys in a value-based recipe and the reverse) are required too and ignored, so one schema
-covers the five learners.
+:class:`MarlConfig` holds the keys of all five learners; :class:`IQLConfig`, :class:`VDNConfig`
+and :class:`QMIXConfig` add the replay and epsilon-greedy keys of the value-based learners (and
+their own: ``double_dqn``, ``mixer_embed_dim``), :class:`PPOConfig` the keys of MAPPO and IPPO.
+Every key of a schema is required and unknown keys are errors naming the key and the file, as
+for the centralized :class:`~dqjl_marl.train.dqn_config.TrainConfig`.
+
+Until the schemas were split one schema covered the five learners, and every recipe and run
+folder carried the keys of both families. Such a file still loads: each schema ignores the keys
+of the other learners (``IGNORED_KEYS``, see :func:`dqjl_marl.config.ignored_keys`), which had
+no effect on it then either.
 """
 
 from __future__ import annotations
 
-from collections.abc import Mapping
-from dataclasses import dataclass
-from pathlib import Path
-from typing import Any, Literal
+from dataclasses import dataclass, fields
+from typing import Any, ClassVar, Literal
 
-from dqjl_marl.config import from_mapping, override, read_yaml
-from dqjl_marl.train.config import check_shared_fields
+from dqjl_marl.config import field_checker
+from dqjl_marl.train.fields import check_replay_fields, check_run_fields
 
 LearnerName = Literal["iql", "vdn", "qmix", "mappo", "ippo"]
 VALUE_LEARNERS = ("iql", "vdn", "qmix")
@@ -24,7 +28,10 @@ PPO_LEARNERS = ("mappo", "ippo")
 
 @dataclass(frozen=True)
 class MarlConfig:
-    """A decentralized multi-agent recipe (see ``configs/train/marl_qmix.yaml``)."""
+    """The keys of every decentralized multi-agent recipe (see ``configs/train/marl_qmix.yaml``);
+    a recipe is one of the subclasses."""
+
+    IGNORED_KEYS: ClassVar[frozenset[str]] = frozenset()
 
     recipe: str
     """Recipe name shown in tables and figures (``marl``)."""
@@ -52,7 +59,37 @@ class MarlConfig:
     hidden: tuple[int, ...]
     """Hidden layer sizes of the shared per-agent MLPs (TorchRL ``MultiAgentMLP``)."""
     grad_clip: float | None
-    # value-based (iql, vdn, qmix) -------------------------------------------------------------
+    # run --------------------------------------------------------------------------------------
+    eval_suite: str
+    eval_episodes: int
+    checkpoint_every: int
+    best_window: int
+    threads: int
+    logger: Literal["csv", "tensorboard"]
+    out_dir: str
+    progress: bool
+
+    def __post_init__(self) -> None:
+        need = check_run_fields(self)
+        need(self.num_envs >= 1, "num_envs", ">= 1")
+        need(self.env_backend == "batched" or self.num_envs == 1, "num_envs",
+             "1 with env_backend: pettingzoo (one PettingZoo env)")
+
+    @property
+    def variant(self) -> str:
+        """The learner (run folders are named ``<scenario>__<variant>__s<seed>__<utc>``)."""
+        return self.learner
+
+    @property
+    def value_based(self) -> bool:
+        return self.learner in VALUE_LEARNERS
+
+
+@dataclass(frozen=True)
+class ValueConfig(MarlConfig):
+    """The keys of the value-based learners (replay, epsilon-greedy, target network)."""
+
+    learner: Literal["iql", "vdn", "qmix"]
     buffer_size: int
     batch_size: int
     learning_starts: int
@@ -66,11 +103,52 @@ class MarlConfig:
     target_update: int
     """Hard target update (TorchRL ``HardUpdate``) every this many gradient steps."""
     loss: Literal["l2", "smooth_l1"]
+    loss_log_every: int
+    """Log the mean loss every this many gradient steps."""
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        check_replay_fields(self)
+        need = field_checker(self)
+        need(self.train_every >= 1, "train_every", ">= 1")
+        need(self.updates_per_train >= 0, "updates_per_train", ">= 0")
+
+
+@dataclass(frozen=True)
+class IQLConfig(ValueConfig):
+    """Independent Q-learning (``configs/train/marl_iql.yaml``)."""
+
+    learner: Literal["iql"]
     double_dqn: bool
-    """IQL only: ``DQNLoss(double_dqn=...)``."""
+    """``DQNLoss(double_dqn=...)``."""
+
+
+@dataclass(frozen=True)
+class VDNConfig(ValueConfig):
+    """VDN (``configs/train/marl_vdn.yaml``): the value-based keys only."""
+
+    learner: Literal["vdn"]
+
+
+@dataclass(frozen=True)
+class QMIXConfig(ValueConfig):
+    """QMIX (``configs/train/marl_qmix.yaml``)."""
+
+    learner: Literal["qmix"]
     mixer_embed_dim: int
-    """QMIX only: ``QMixer(mixing_embed_dim=...)``."""
-    # PPO (mappo, ippo) ------------------------------------------------------------------------
+    """``QMixer(mixing_embed_dim=...)``."""
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        need = field_checker(self)
+        need(self.mixer_embed_dim >= 1, "mixer_embed_dim", ">= 1")
+
+
+@dataclass(frozen=True)
+class PPOConfig(MarlConfig):
+    """MAPPO and IPPO (``configs/train/marl_mappo.yaml``, ``marl_ippo.yaml``): clipped PPO."""
+
+    learner: Literal["mappo", "ippo"]
     episodes_per_batch: int
     """Whole episodes collected per PPO batch."""
     ppo_epochs: int
@@ -83,26 +161,10 @@ class MarlConfig:
     actor_yield_bias: float
     """Added to the actor's initial yield logit (``-3``: P(yield) about 5% per step at the start
     instead of 50%; a uniform policy over 20 agents yields everybody into a collision)."""
-    # run --------------------------------------------------------------------------------------
-    eval_suite: str
-    eval_episodes: int
-    checkpoint_every: int
-    best_window: int
-    loss_log_every: int
-    """Value-based: log the mean loss every this many gradient steps (PPO: every batch)."""
-    threads: int
-    logger: Literal["csv", "tensorboard"]
-    out_dir: str
-    progress: bool
 
     def __post_init__(self) -> None:
-        need = check_shared_fields(self)
-        need(self.num_envs >= 1, "num_envs", ">= 1")
-        need(self.env_backend == "batched" or self.num_envs == 1, "num_envs",
-             "1 with env_backend: pettingzoo (one PettingZoo env)")
-        need(self.train_every >= 1, "train_every", ">= 1")
-        need(self.updates_per_train >= 0, "updates_per_train", ">= 0")
-        need(self.mixer_embed_dim >= 1, "mixer_embed_dim", ">= 1")
+        super().__post_init__()
+        need = field_checker(self)
         need(self.episodes_per_batch >= 1, "episodes_per_batch", ">= 1")
         need(self.ppo_epochs >= 1, "ppo_epochs", ">= 1")
         need(self.minibatch_size >= 1, "minibatch_size", ">= 1")
@@ -111,27 +173,19 @@ class MarlConfig:
         need(self.entropy_coef >= 0, "entropy_coef", ">= 0")
         need(self.critic_coef >= 0, "critic_coef", ">= 0")
 
-    @property
-    def variant(self) -> str:
-        """The learner (run folders are named ``<scenario>__<variant>__s<seed>__<utc>``)."""
-        return self.learner
 
-    @property
-    def value_based(self) -> bool:
-        return self.learner in VALUE_LEARNERS
+SCHEMAS: dict[str, type[MarlConfig]] = {
+    "iql": IQLConfig, "vdn": VDNConfig, "qmix": QMIXConfig, "mappo": PPOConfig,
+    "ippo": PPOConfig,
+}
+"""The schema of each learner."""
 
 
-def is_marl_mapping(data: Mapping[str, Any]) -> bool:
-    """A recipe or run config with a ``learner`` key is a multi-agent one."""
-    return "learner" in data
+def _keys(cls: type) -> frozenset[str]:
+    return frozenset(f.name for f in fields(cls))
 
 
-def load_marl_config(
-    path: str | Path, overrides: Mapping[str, Any] | None = None, data: Mapping | None = None
-) -> MarlConfig:
-    """Load a multi-agent recipe strictly and apply ``key=value`` overrides."""
-    data = read_yaml(path) if data is None else data
-    cfg = from_mapping(MarlConfig, data, source=str(path))
-    if overrides:
-        cfg = override(cfg, dict(overrides), source="command-line overrides")
-    return cfg
+ALL_KEYS = frozenset().union(*(_keys(c) for c in SCHEMAS.values()))
+"""The keys of all five learners: the one schema before the split had exactly these."""
+for _cls in (IQLConfig, VDNConfig, QMIXConfig, PPOConfig):
+    _cls.IGNORED_KEYS = ALL_KEYS - _keys(_cls)

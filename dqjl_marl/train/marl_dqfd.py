@@ -27,14 +27,13 @@ ingredients of the learning issue that carry over, each one a recipe key
 At evaluation only the network acts (:class:`~dqjl_marl.train.agent_networks.AgentQPolicy`:
 every live agent yields iff ``Q(yield) > Q(continue)``, masked by its action mask): no
 demonstrator, label, shield or exploration. Rewards are multiplied by ``reward_scale`` inside
-the learner only (the logged returns are the env's). The run folder, loop, logger, checkpoints
-and resume are the centralized trainer's (:mod:`dqjl_marl.train.central_dqn`).
+the learner only (the logged returns are the env's). The run folder, loop, logger, checkpoints,
+resume and final evaluation are the trainer base's (:mod:`dqjl_marl.train.base`).
 """
 
 from __future__ import annotations
 
 import collections
-import json
 import math
 import time
 from dataclasses import dataclass
@@ -57,7 +56,9 @@ from dqjl_marl.train.agent_dqfd import (
 )
 from dqjl_marl.train.agent_networks import AgentQPolicy, greedy_yields
 from dqjl_marl.train.agent_replay import AgentReplay
+from dqjl_marl.train.base import Trainer
 from dqjl_marl.train.dqfd import check_shared_dqfd_fields, linear
+from dqjl_marl.train.seeding import seed_everything
 
 ALGORITHM = "marl_dqfd"
 GROUP = "vehicle"
@@ -136,9 +137,9 @@ def load_marl_dqfd_config(path: Path, overrides: dict[str, Any] | None = None, d
 
 
 # The trainer ----------------------------------------------------------------------------------
-class MarlDQfDTrainer(cdqn.CentralDQNTrainer):
+class MarlDQfDTrainer(Trainer):
     """Train the decentralized learning recipe (see the module docstring); the run folder,
-    loop, logger and checkpoint writer are the centralized trainer's.
+    loop, logger, checkpoint writer and final evaluation are the trainer base's.
 
     Args:
         cfg: the recipe.
@@ -147,20 +148,21 @@ class MarlDQfDTrainer(cdqn.CentralDQNTrainer):
     """
 
     CHECKPOINT_FORMAT = "dqjl-marl-dqfd/1"
+    EVAL_BASELINES = ("siren", "none", "safe_sequential")
 
     def __init__(self, cfg: MarlDQfDConfig, run_dir: Path | None = None, resume: bool = False):
         from dqjl_marl.envs.torchrl_marl import DQJLMultiAgentEnv
 
         self.cfg = cfg
         torch.set_num_threads(cfg.threads)
-        torch.manual_seed(cfg.seed)
+        self.seeds = seed_everything(cfg.seed)
         self.device = torch.device(cfg.device)
 
         # env: the batched multi-agent TorchRL env, episode keys from the trainer's generator
         self.params = cdqn.scenario_params(cfg.scenario, cfg.env_overrides)
         self.env = DQJLMultiAgentEnv(self.params, batch_size=cfg.num_envs, seed=cfg.seed,
                                      observation="global", reward="team")
-        self.reset_rng = np.random.default_rng([cfg.seed, 0])
+        self.reset_rng = self.seeds.generator("reset")
         self.env._rng = self.reset_rng
         self.td = None  # the env's current tensordict
 
@@ -176,7 +178,7 @@ class MarlDQfDTrainer(cdqn.CentralDQNTrainer):
             self.demos = AgentReplay(max(1, cfg.demo_transitions // B), B, K, cfg.seed + 1)
 
         # collector and counters --------------------------------------------------------------
-        self.explore_rng = np.random.default_rng([cfg.seed, 1])
+        self.explore_rng = self.seeds.generator("explore")
         self.env_steps = 0
         self.episodes_done = 0
         self.pretrained = False
@@ -198,7 +200,7 @@ class MarlDQfDTrainer(cdqn.CentralDQNTrainer):
     def _fill_demos(self) -> None:
         """Run ``safe_sequential`` on fresh training scenarios (their own key stream) until the
         demonstration replay is full; every agent's action is its label."""
-        rng = np.random.default_rng([self.cfg.seed, 2])
+        rng = self.seeds.generator("agent_demos")
         p, B = self.params, self.cfg.num_envs
         s = core.sample(p, core.keys_from_generator(rng, B))
         for _ in range(self.demos.T):
@@ -333,39 +335,13 @@ class MarlDQfDTrainer(cdqn.CentralDQNTrainer):
         torch.set_rng_state(data["rng"]["torch"])
         self.pretrained = bool(data["counters"]["pretrained"])
 
-    # --- the end ----------------------------------------------------------------------------
-    def finish(self) -> dict[str, Any]:
-        """Learning curve, final evaluation against siren, none and safe_sequential
-        (``eval.json``) and ``summary.json``."""
-        from dqjl_marl.policies import make_policy
-        from dqjl_marl.train.evaluate import evaluate_policies, format_table
-        from dqjl_marl.train.plots import learning_curve
+    # --- the end: the final evaluation also runs the demonstrator ---------------------------
+    def _eval_name(self) -> str:
+        return f"{self.cfg.recipe}_{self.cfg.variant}@{self.run_dir.name}"
 
-        cfg = self.cfg
-        self.log.close()
+    def _eval_policy(self, name: str) -> AgentQPolicy:
         self.model.cpu()
-        label = f"{cfg.recipe}_{cfg.variant} ({self.params.name}, seed {cfg.seed})"
-        learning_curve(self.run_dir / "metrics.csv", self.run_dir / "learning_curve.png", label)
-        result = None
-        if cfg.eval_episodes > 0:
-            name = f"{cfg.recipe}_{cfg.variant}@{self.run_dir.name}"
-            pols = [AgentQPolicy(self.model, name=name), make_policy("siren"),
-                    make_policy("none"), make_policy("safe_sequential")]
-            result = evaluate_policies(self.params, pols, cfg.eval_suite, cfg.eval_episodes)
-            result["model"] = name
-            cdqn.write_text_atomic(self.run_dir / "eval.json", json.dumps(result, indent=2))
-            result["table"] = format_table(result)
-        summary = {
-            "complete": True, "run_dir": str(self.run_dir), "recipe": cfg.recipe,
-            "variant": cfg.variant, "scenario": self.params.name, "seed": cfg.seed,
-            "episodes": self.episodes_done, "env_steps": self.env_steps,
-            "updates": self.updater.n_updates, "wall_s": self.wall_s,
-            "collect_s": self.collect_s, "update_s": self.update_s,
-            "train_score_last100": float(np.mean(list(self.recent)[-100:]))
-            if self.recent else None,
-        }
-        cdqn.write_text_atomic(self.run_dir / "summary.json", json.dumps(summary, indent=2))
-        return {"summary": summary, "eval": result}
+        return AgentQPolicy(self.model, name=name)
 
 
 # Entry points ---------------------------------------------------------------------------------

@@ -13,10 +13,12 @@ from dataclasses import dataclass
 
 import numpy as np
 
-#: Stream numbers: episode keys of the centralized trainer's env rows (``reset``), its
-#: epsilon-greedy draws (``explore``), the multi-agent trainer's episode keys (``episode``), the
-#: learning recipe's demonstration episodes (``demos``).
-STREAMS = {"reset": 0, "explore": 1, "episode": 2, "demos": 3}
+#: Stream numbers: episode keys of the batched-core trainers' env rows (``reset``), their
+#: exploration draws (``explore``), the multi-agent learners' episode keys (``episode``), the
+#: centralized learning recipe's demonstration episodes (``demos``) and the per-agent one's
+#: (``agent_demos``: number 2, the number that trainer drew them with before it had a stream
+#: name; it has no ``episode`` stream).
+STREAMS = {"reset": 0, "explore": 1, "episode": 2, "demos": 3, "agent_demos": 2}
 
 
 @dataclass(frozen=True)

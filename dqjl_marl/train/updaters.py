@@ -23,7 +23,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from dqjl_marl.train.config import TrainConfig
+from dqjl_marl.train.dqn_config import TrainConfig
 from dqjl_marl.train.networks import DuelingQNetwork
 from dqjl_marl.train.variants import get_variant
 

@@ -191,7 +191,8 @@ def test_resume_after_ctrl_c_gives_identical_metrics(tmp_path, monkeypatch, lear
     assert res.exit_code == 0, res.output
 
     name = "_value_episode" if learner == "iql" else "_ppo_batch"
-    orig = getattr(marl.MarlTrainer, name)
+    trainer = marl.TRAINERS[learner]
+    orig = getattr(trainer, name)
 
     def interrupting(self):
         orig(self)
@@ -199,12 +200,12 @@ def test_resume_after_ctrl_c_gives_identical_metrics(tmp_path, monkeypatch, lear
             self._sent = True
             signal.raise_signal(signal.SIGINT)
 
-    monkeypatch.setattr(marl.MarlTrainer, name, interrupting)
+    monkeypatch.setattr(trainer, name, interrupting)
     part = tmp_path / "part"
     res = train_cli([*args, "--run-dir", str(part)])
     assert res.exit_code == 130 and "interrupted" in res.output
     assert not (part / "summary.json").exists()
-    monkeypatch.setattr(marl.MarlTrainer, name, orig)
+    monkeypatch.setattr(trainer, name, orig)
     res = train_cli(["--resume", str(part)])
     assert res.exit_code == 0, res.output
     assert metric_rows(part) == metric_rows(full)
@@ -291,9 +292,9 @@ def test_marl_config_errors(tmp_path):
     assert res.exit_code == 2 and "env_overrides" in res.output
     text = Path("dqjl_marl/configs/train/marl_iql.yaml").read_text()
     bad = tmp_path / "bad.yaml"
-    bad.write_text(text.replace("mixer_embed_dim: 32", ""))
+    bad.write_text(text.replace("double_dqn: true", ""))
     res = train_cli(["--config", str(bad)])
-    assert res.exit_code == 2 and "missing config key(s) mixer_embed_dim" in res.output
+    assert res.exit_code == 2 and "missing config key(s) double_dqn" in res.output
 
 
 def test_env_overrides_reach_the_env_and_the_evaluation(tmp_path):
@@ -314,7 +315,7 @@ def test_env_overrides_reach_the_env_and_the_evaluation(tmp_path):
 def test_exploration_never_picks_a_masked_action(tmp_path, learner, backend):
     cfg = _cfg(learner, eps_start=1.0, eps_end=1.0, env_backend=backend,
                num_envs=1 if backend == "pettingzoo" else 4)
-    tr = marl.MarlTrainer(cfg, run_dir=tmp_path / "r")
+    tr = marl.make_trainer(cfg, run_dir=tmp_path / "r")
     invalid = 0
     for _ in range(150 if backend == "pettingzoo" else 60):
         trans = tr._env_step()
@@ -329,9 +330,9 @@ def test_exploration_never_picks_a_masked_action(tmp_path, learner, backend):
 def test_truncation_keeps_the_bootstrap_of_the_acting_agents(tmp_path, backend):
     # max_steps = 3: every episode is truncated at t = 3 with its vehicles still on the road
     B = 1 if backend == "pettingzoo" else 3
-    tr = marl.MarlTrainer(_cfg("iql", env_overrides={"max_steps": 3}, eps_start=0.0,
-                               eps_end=0.0, env_backend=backend, num_envs=B),
-                          run_dir=tmp_path / "r")
+    tr = marl.make_trainer(_cfg("iql", env_overrides={"max_steps": 3}, eps_start=0.0,
+                                eps_end=0.0, env_backend=backend, num_envs=B),
+                           run_dir=tmp_path / "r")
     trans = [tr._env_step() for _ in range(3)]
     last = trans[-1]
     assert bool(last["next", "done"].all()) and tr.episodes_done == B
