@@ -1,8 +1,8 @@
 # MAPPO over the PettingZoo env `dqjl_v0`: clipped PPO (TorchRL ClipPPOLoss + GAE) with a shared
 # per-agent masked categorical actor (MultiAgentMLP + MaskedCategorical over the yield mask) and a
 # centralized critic (MultiAgentMLP(centralized=True): every agent's value from all observations).
-# `dqjl train --config marl_mappo [key=value ...]`. Every key is required (keys of the other learner
-# family are required too and ignored).
+# `dqjl train --config marl_mappo [key=value ...]`. Every key is required; the keys
+# of the other learners are not (a file that still has them, as older recipes do, loads).
 recipe: marl                  # recipe name in tables and figures
 learner: mappo                # iql | vdn | qmix (value-based) | mappo | ippo (clipped PPO)
 scenario: paper               # scenario preset (paper, realistic, ...) or a preset YAML path
@@ -17,19 +17,6 @@ gamma: 0.99                   # discount
 lr: 3.0e-4                    # Adam learning rate
 hidden: [64, 64]              # shared per-agent MLP D -> 64 -> 64 -> 2
 grad_clip: 10.0               # max gradient norm, or null
-# value-based (iql, vdn, qmix): ignored here
-buffer_size: 20000           # replay capacity [env steps, all K agents each: ~4.5 kB local, ~23 kB global obs]
-batch_size: 32                # minibatch [env steps]
-learning_starts: 500          # env steps before the first gradient step (>= batch_size)
-train_every: 4                # env steps between rounds of gradient steps
-updates_per_train: 1          # gradient steps per round
-eps_start: 0.1                # per-agent epsilon over valid actions: start (with 20 agents, 0.5+ makes random yields pile up into collisions within ~15 steps)
-eps_end: 0.01                 # per-agent epsilon after the decay
-eps_steps: 5000              # env steps of the linear epsilon decay
-target_update: 200            # hard target update every this many gradient steps (HardUpdate)
-loss: l2                      # TD loss: l2 or smooth_l1
-double_dqn: true              # IQL only: Double DQN target
-mixer_embed_dim: 32           # QMIX only: mixing network embedding
 # PPO (mappo, ippo)
 episodes_per_batch: 8         # PPO batch: whole episodes (pettingzoo), or finished episodes over all rows (batched: rows run on across batches, GAE bootstraps at the cut)
 ppo_epochs: 4                 # passes over each batch
@@ -44,7 +31,6 @@ eval_suite: heldout           # final evaluation suite: 500 fixed held-out scena
 eval_episodes: 500            # scenarios of the suite in the final evaluation (0 skips it)
 checkpoint_every: 100         # write the `last` checkpoint every this many episodes
 best_window: 100              # `best` = best mean training return over this many recent episodes
-loss_log_every: 100           # value-based only (PPO logs its mean loss once per batch)
 threads: 1                    # torch.set_num_threads
 logger: csv                   # csv (metrics.csv) or tensorboard (metrics.csv + runs/<run>/tb)
 out_dir: runs                 # parent folder of the run folders

@@ -1,8 +1,8 @@
 # QMIX over the PettingZoo env `dqjl_v0`: the shared per-agent Q-network (TorchRL MultiAgentMLP)
 # as in IQL, mixed into a team Q by a monotonic hypernetwork conditioned on the global state (the
 # centralized K x 6 matrix): TorchRL QMixer + QMixerLoss on the team reward.
-# `dqjl train --config marl_qmix [key=value ...]`. Every key is required (keys of the other learner
-# family are required too and ignored).
+# `dqjl train --config marl_qmix [key=value ...]`. Every key is required; the keys
+# of the other learners are not (a file that still has them, as older recipes do, loads).
 recipe: marl                  # recipe name in tables and figures
 learner: qmix                 # iql | vdn | qmix (value-based) | mappo | ippo (clipped PPO)
 scenario: paper               # scenario preset (paper, realistic, ...) or a preset YAML path
@@ -28,17 +28,7 @@ eps_end: 0.01                 # per-agent epsilon after the decay
 eps_steps: 5000              # env steps of the linear epsilon decay
 target_update: 200            # hard target update every this many gradient steps (HardUpdate)
 loss: l2                      # TD loss: l2 or smooth_l1
-double_dqn: true              # IQL only: Double DQN target
-mixer_embed_dim: 32           # QMIX only: mixing network embedding
-# PPO (mappo, ippo): ignored here
-episodes_per_batch: 8         # PPO batch: whole episodes (pettingzoo), or finished episodes over all rows (batched: rows run on across batches, GAE bootstraps at the cut)
-ppo_epochs: 4                 # passes over each batch
-minibatch_size: 256           # env steps per minibatch
-clip_epsilon: 0.2             # PPO ratio clip
-gae_lambda: 0.95              # GAE lambda
-entropy_coef: 0.01            # entropy bonus
-critic_coef: 1.0              # value loss weight
-actor_yield_bias: -3.0        # added to the initial yield logit: P(yield) ~5%/step at the start, not 50% (20 uniform agents collide in ~15 steps)
+mixer_embed_dim: 32           # mixing network embedding
 # run
 eval_suite: heldout           # final evaluation suite: 500 fixed held-out scenarios
 eval_episodes: 500            # scenarios of the suite in the final evaluation (0 skips it)
