@@ -56,16 +56,15 @@ def _train(recipe: str, variant: str, out: Path, overrides: dict) -> dict:
 
 def learner_speed(recipes: list[str], episodes: int, seed: int, work: Path) -> dict:
     """Collection frames/s and updates/s of each recipe over a short run (one thread)."""
-    from dqjl_marl.train import central_dqn, marl
-    from dqjl_marl.train.config import load_config
-    from dqjl_marl.train.marl_config import MarlConfig
+    from dqjl_marl.config import to_dict
+    from dqjl_marl.train.config import load_config, trainer_module
 
     out = {}
     for recipe in recipes:
         cfg = load_config(recipe, {"progress": False, "eval_episodes": 0, "seed": seed,
                                        "episodes": episodes, "threads": 1,
                                        "out_dir": str(work)})
-        trainer = marl if isinstance(cfg, MarlConfig) else central_dqn
+        trainer = trainer_module(to_dict(cfg))  # every registered algorithm, dqfd included
         s = trainer.train(cfg, work / recipe)["summary"]
         out[recipe] = {
             "episodes": s["episodes"], "env_steps": s["env_steps"], "updates": s["updates"],
