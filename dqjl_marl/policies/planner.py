@@ -32,7 +32,15 @@ Fairness (what a roadside unit can know):
 - The remaining reaction steps of vehicles that were instructed but have not started braking are
   hidden; they are resampled. The geometric reaction time is memoryless: given that a vehicle has
   not braked after ``m`` steps, its remaining wait is again ``Geometric(p) - 1`` on {0, 1, ...}.
-  "Not started braking" is observed as ``z = 1`` with speed still ``>= v_b``.
+  What the roadside unit knows of "not started braking" is the option ``belief``:
+
+  - ``speed`` (default): ``z = 1`` with speed still ``>= v_b``. Exact under the paper's constant
+    speeds (up to the step in which the reaction ends, resampled as well).
+  - ``reported``: each connected vehicle reports when its driver has reacted (its remaining
+    reaction is 0); a vehicle still reacting waits again ``Geometric(p)`` on {1, 2, ...}. Needed
+    with ``car_following: idm`` (``realistic``): there an instructed vehicle that is still
+    reacting is slowed by its leader, ``speed`` takes it for a braking one, the rollouts let it
+    brake at once, and the planner collides in 5% of the episodes (docs/results_eval.md).
 """
 
 from __future__ import annotations
@@ -46,6 +54,7 @@ from dqjl_marl.core.state import FIELDS, State
 from dqjl_marl.policies.rules import Policy, Siren
 from dqjl_marl.policies.safe_sequential import safe_instructions
 
+BELIEFS = ("speed", "reported")
 CANDIDATES = ("none", "safe", "next", "siren", "next_block")  # default: all but siren
 """Candidate instruction sets per step:
 
@@ -105,6 +114,8 @@ class Planner(Policy):
             (0: no second round; then ``risk_prior`` applies to the first round).
         margin: another candidate replaces the base rule's action only when its mean score is
             higher by ``margin`` standard errors of the paired per-sample difference.
+        belief: how a vehicle that is instructed but still reacting is recognised: ``speed``
+            or ``reported`` (see the module docstring).
         seed: seed of the planner's own Generator (``reset(seed=...)`` overrides it).
     """
 
@@ -120,6 +131,7 @@ class Planner(Policy):
         risk_prior: float = 0.5,
         verify_samples: int = 256,
         margin: float = 2.0,
+        belief: str = "speed",
         seed: int | None = 0,
     ) -> None:
         if int(n_samples) < 1:
@@ -143,6 +155,9 @@ class Planner(Policy):
         self.risk_prior = float(risk_prior)
         self.verify_samples = int(verify_samples)
         self.margin = float(margin)
+        if belief not in BELIEFS:
+            raise ValueError(f"planner belief = {belief!r} is invalid; valid: {', '.join(BELIEFS)}")
+        self.belief = belief
         self.seed = seed
         self.rng = np.random.default_rng(seed)
         self.decisions = 0
@@ -161,10 +176,16 @@ class Planner(Policy):
         R = B // (n_cand * M)
         keys = keys_from_generator(self.rng, R * M).reshape(R, 1, M)
         keys = np.broadcast_to(keys, (R, n_cand, M)).reshape(B)
-        hidden = state.real & ~state.departed & state.z & (state.v >= state.v_b[:, None] - 1e-9)
+        if self.belief == "speed":
+            still = state.v >= state.v_b[:, None] - 1e-9
+        else:  # reported: whether the driver has reacted, never how long is left
+            still = state.reaction > 0
+        hidden = state.real & ~state.departed & state.z & still
         reaction = np.where(state.z, 0, state.reaction).astype(state.reaction.dtype)
         if hidden.any():
-            draw = self.rng.geometric(params.reaction_p, size=(R, 1, M, K)) - 1
+            # remaining wait: Geometric(p) - 1 on {0, 1, ...} (speed), Geometric(p) given > 0
+            draw = self.rng.geometric(params.reaction_p, size=(R, 1, M, K))
+            draw -= int(self.belief == "speed")
             draw = np.broadcast_to(draw, (R, n_cand, M, K)).reshape(B, K)
             reaction = np.where(hidden, draw, reaction).astype(state.reaction.dtype)
         return state.replace(key=keys, reaction=reaction)

@@ -127,3 +127,32 @@ def test_shield_bad_spec():
         make_shield(make_policy("none"), "magic:0.1")
     with pytest.raises(ValueError, match="threshold"):
         make_shield(make_policy("none"), "rollout:lots")
+
+
+def test_planner_reported_belief_knows_only_whether_a_driver_has_reacted():
+    # belief=reported (for car_following: idm): the planner may know whether an instructed
+    # vehicle's driver has reacted, never how many reaction steps are left.
+    params = core.make_params("realistic")
+    state = core.sample(params, core.keys_from_seeds(np.arange(6) + 5), n=10, v_b=4.0)
+    for _ in range(3):
+        state, _ = core.step(state, make_policy("all_now")(state, params) & (state.lane == 1),
+                             params)
+    assert (state.z & (state.reaction > 0)).any()
+    other = state.replace(
+        key=core.keys_from_seeds(np.arange(6) + 999),
+        reaction=np.where(state.z & (state.reaction > 0), 9, state.reaction).astype(
+            state.reaction.dtype),
+    )
+    a = Planner(n_samples=4, horizon=10, verify_samples=8, belief="reported", seed=3)
+    b = Planner(n_samples=4, horizon=10, verify_samples=8, belief="reported", seed=3)
+    a.reset(state, params)
+    b.reset(other, params)
+    np.testing.assert_array_equal(a(state, params), b(other, params))
+    # The rollouts' remaining reaction of a vehicle still reacting is >= 1 (it has not reacted),
+    # and 0 for one that has.
+    fresh = a._fresh(state, params, 1, 1)
+    still = state.real & state.z & (state.reaction > 0)
+    assert (fresh.reaction[still] >= 1).all()
+    assert (fresh.reaction[state.z & ~still] == 0).all()
+    with pytest.raises(ValueError, match="belief"):
+        Planner(belief="telepathy")
