@@ -5,7 +5,7 @@ load a run's policy).
 A recipe or a run's ``config.yaml`` names its algorithm with one key: ``variant`` (the DQN
 family: ``dqn``, ``ddqn``, ``dueling``, ``d3qn``), ``learner`` (the multi-agent learners:
 ``iql``, ``vdn``, ``qmix``, ``mappo``, ``ippo``) or ``algorithm`` (the learning recipes:
-``dqfd``, ``marl_dqfd``). Each :class:`Algorithm` imports its schema and trainer only when
+``dqfd``, ``marl_dqfd``, ``pqn``). Each :class:`Algorithm` imports its schema and trainer only when
 asked, so loading a DQN-family or multi-agent recipe imports no torch. Nothing below this
 module imports it: the trainers know nothing of the registry.
 """
@@ -63,6 +63,12 @@ def _marl_dqfd() -> ModuleType:
     return marl_dqfd
 
 
+def _pqn() -> ModuleType:
+    from dqjl_marl.train import pqn
+
+    return pqn
+
+
 @dataclass(frozen=True)
 class Algorithm:
     """One registered algorithm."""
@@ -112,6 +118,8 @@ ALGORITHMS: dict[str, Algorithm] = {a.name: a for a in (
               lambda: _dqfd().DQfDConfig, lambda: _dqfd().DQfDTrainer),
     Algorithm("marl_dqfd", "algorithm", "best_marl", _marl_dqfd,
               lambda: _marl_dqfd().MarlDQfDConfig, lambda: _marl_dqfd().MarlDQfDTrainer),
+    Algorithm("pqn", "algorithm", "pqn", _pqn,
+              lambda: _pqn().PQNConfig, lambda: _pqn().PQNTrainer),
 )}
 """Every trainable algorithm by name."""
 

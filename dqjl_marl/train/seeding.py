@@ -17,8 +17,9 @@ import numpy as np
 #: exploration draws (``explore``), the multi-agent learners' episode keys (``episode``), the
 #: centralized learning recipe's demonstration episodes (``demos``) and the per-agent one's
 #: (``agent_demos``: number 2, the number that trainer drew them with before it had a stream
-#: name; it has no ``episode`` stream).
-STREAMS = {"reset": 0, "explore": 1, "episode": 2, "demos": 3, "agent_demos": 2}
+#: name; it has no ``episode`` stream), and PQN's minibatch order (``minibatch``).
+STREAMS = {"reset": 0, "explore": 1, "episode": 2, "demos": 3, "agent_demos": 2,
+           "minibatch": 4}
 
 
 @dataclass(frozen=True)
