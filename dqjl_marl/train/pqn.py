@@ -25,7 +25,9 @@ DAgger labels: every state of the rollout carries ``safe_sequential``'s action, 
 cross-entropy of the Q-values towards it is added with a weight decaying from ``dagger_weight``
 to 0 over ``dagger_steps`` env transitions (``demo_policy: none`` or ``dagger_weight: 0``: plain
 PQN). Without a replay there is no fixed demonstration set: labels come on the learner's own
-states only.
+states only; an untrained greedy network instructs at random and crashes most early episodes,
+so a guided behaviour policy (``guide_start`` -> 0 over ``guide_steps``: with that probability
+a row follows the demonstrator in a step) keeps the first rollouts near the rule.
 
 At evaluation the greedy network acts alone (``QPolicy``: masked argmax), as for every recipe.
 Rewards are multiplied by ``reward_scale`` inside the learner only.
@@ -87,6 +89,8 @@ class PQNConfig:
     demo_policy: Literal["safe_sequential", "none"]
     dagger_weight: float
     dagger_steps: int
+    guide_start: float
+    guide_steps: int
     eval_suite: str
     eval_episodes: int
     checkpoint_every: int
@@ -128,6 +132,10 @@ class PQNConfig:
         need(self.demo_policy != "none" or self.dagger_weight == 0.0, "dagger_weight",
              "0 when demo_policy is none")
         need(self.dagger_steps >= 1, "dagger_steps", ">= 1")
+        need(0.0 <= self.guide_start <= 1.0, "guide_start", "in [0, 1]")
+        need(self.guide_steps >= 1, "guide_steps", ">= 1")
+        need(self.demo_policy != "none" or self.guide_start == 0.0, "guide_start",
+             "0 when demo_policy is none")
         need(self.eval_episodes >= 0, "eval_episodes", ">= 0")
         need(self.checkpoint_every >= 1, "checkpoint_every", ">= 1")
         need(self.best_window >= 1, "best_window", ">= 1")
@@ -210,6 +218,9 @@ class PQNTrainer(Trainer):
                 rand = exploratory_actions(cfg.explore, s, p, mask, self.explore_rng,
                                            expert if cfg.demo_policy != "none" else None)
                 actions = np.where(explores, rand, actions)
+            guide = linear(cfg.guide_start, 0.0, cfg.guide_steps, self.env_steps)
+            if guide > 0:  # a guided row follows the demonstrator this step
+                actions = np.where(self.explore_rng.random(B) < guide, expert, actions)
             s2, res = core.step(s, core.central_instructions(s, actions), p)
             for k, v in (("obs", obs), ("mask", mask), ("action", actions),
                          ("reward", res.reward), ("terminated", res.terminated),

@@ -49,7 +49,7 @@ def test_lambda_returns_by_hand():
 def test_shield_exploration_only_takes_the_rule_or_nobody(tmp_path):
     # eps = 1: every action is exploratory; with explore=shield each one is "nobody" or the
     # safe_sequential action of that state (the rollout records both).
-    cfg = load_config("pqn", {"eps_start": 1.0, "eps_end": 1.0, "num_envs": 8,
+    cfg = load_config("pqn", {"eps_start": 1.0, "eps_end": 1.0, "guide_start": 0.0, "num_envs": 8,
                               "rollout_steps": 30, "embed_dim": 8, "out_dir": str(tmp_path)})
     tr = pqn.PQNTrainer(cfg, tmp_path / "run")
     r = tr._rollout()
@@ -67,6 +67,18 @@ def test_bad_keys_name_the_key():
         load_config("pqn", {"minibatches": 10 ** 6})
     with pytest.raises(ConfigError, match="'dagger_weight'"):
         load_config("pqn", {"demo_policy": "none"})
+    with pytest.raises(ConfigError, match="'guide_start'"):
+        load_config("pqn", {"demo_policy": "none", "dagger_weight": 0})
+
+
+def test_guided_rows_follow_the_demonstrator(tmp_path):
+    cfg = load_config("pqn", {"guide_start": 1.0, "eps_start": 0.0, "eps_end": 0.0,
+                              "num_envs": 8, "rollout_steps": 20, "embed_dim": 8,
+                              "out_dir": str(tmp_path)})
+    tr = pqn.PQNTrainer(cfg, tmp_path / "run")
+    r = tr._rollout()
+    assert (r["action"] == r["expert"]).all()
+    tr._lock.release()
 
 
 def test_train_evaluate_and_resume_gives_the_uninterrupted_run(tmp_path):
@@ -89,5 +101,6 @@ def test_train_evaluate_and_resume_gives_the_uninterrupted_run(tmp_path):
 
 def test_plain_pqn_runs(tmp_path):
     res = train_cli(["--config", "pqn", "--run-dir", str(tmp_path / "p"), *TINY,
-                     "demo_policy=none", "dagger_weight=0", "explore=valid", "network=mlp"])
+                     "demo_policy=none", "dagger_weight=0", "guide_start=0", "explore=valid",
+                     "network=mlp"])
     assert res.exit_code == 0, res.output

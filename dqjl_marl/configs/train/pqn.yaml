@@ -1,13 +1,13 @@
 # PQN (Gallici et al., ICLR 2025): Q(lambda) over many parallel envs, no replay buffer, no target
 # network, LayerNorm in the network; with the project's safe exploration and DAgger labels of
-# safe_sequential (docs/results_learning.md). Plain PQN: demo_policy=none dagger_weight=0 explore=valid.
+# safe_sequential (docs/results_learning.md). Plain PQN: demo_policy=none dagger_weight=0 guide_start=0 explore=valid.
 # `dqjl train --config pqn [scenario=realistic] [seed=1] [key=value ...]`. Every key is required.
 recipe: pqn                   # recipe name in tables and figures
 algorithm: pqn                # the PQN trainer (dqjl_marl/train/pqn.py)
 scenario: paper               # scenario preset (paper, realistic, ...) or a preset YAML path
 env_overrides: {}             # scenario parameter overrides, e.g. {rho: 0.5}
 seed: 0                       # seeds env episode keys, exploration, network init, minibatch order
-episodes: 1000                # budget: stop after this many finished training episodes
+episodes: 3000                # budget: stop after this many finished training episodes
 num_envs: 64                  # batched environments stepped together
 rollout_steps: 16             # steps per env and iteration (one iteration = num_envs x rollout_steps transitions)
 network: relation             # relation (pairs of vehicle rows) | attention (Transformer over rows) | mlp (the paper's, no LayerNorm)
@@ -27,6 +27,8 @@ eps_steps: 60000              # env transitions of the linear epsilon decay
 demo_policy: safe_sequential  # labels of the DAgger loss: safe_sequential | none (plain PQN)
 dagger_weight: 1.0            # cross-entropy weight towards the rule's action on the rollout's states; decays to 0
 dagger_steps: 300000          # env transitions of that linear decay
+guide_start: 0.9              # probability that a row follows the demonstrator in a step (decays to 0)
+guide_steps: 100000           # env transitions of the guide's linear decay
 eval_suite: heldout           # final evaluation suite: 500 fixed held-out scenarios
 eval_episodes: 500            # scenarios of the suite in the final evaluation (0 skips it)
 checkpoint_every: 250         # write the `last` checkpoint every this many episodes

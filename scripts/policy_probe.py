@@ -1,0 +1,46 @@
+"""Policies on every k-th ``paper_grid`` scenario under a preset (docs/results_learning.md,
+research log): mean return, collision rate, EMV passing time (over the episodes in which the
+EMV gets through) and the share of episodes in which it does.
+
+    python scripts/policy_probe.py realistic 14 safe_sequential siren planner:belief=reported
+    python scripts/policy_probe.py realistic 14 runs/ft/r_s0_a:last
+
+A spec is anything ``dqjl evaluate -p`` takes (a registry name with options, or a run folder;
+``RUN:last`` picks the run's ``last`` checkpoint).
+"""
+
+from __future__ import annotations
+
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+from dqjl_marl import core
+from dqjl_marl.policies import rollout
+from dqjl_marl.suites import load_suite
+from dqjl_marl.train.policy import load_policy
+from dqjl_marl.train.resolve import resolve_policy
+
+
+def main(preset: str, every: int, specs: list[str]) -> None:
+    params = core.load_preset(preset)
+    suite = load_suite("paper_grid")
+    state = suite.build(np.arange(0, len(suite), every), params=params)
+    for spec in specs:
+        t = time.perf_counter()
+        if spec.endswith(":last") and Path(spec[:-5]).is_dir():
+            pol = load_policy(Path(spec[:-5]), "last")
+        else:
+            pol = resolve_policy(spec)
+        _, m, _ = rollout(params, pol, state, seed=0)
+        e = m["emv_passing_time"]
+        print(f"{spec:55s} return {m['return'].mean():8.1f}  collisions "
+              f"{100 * m['collided'].mean():5.1f}%  EMV {np.nanmean(e):6.2f} s  passes "
+              f"{100 * np.isfinite(e).mean():5.1f}%  ({time.perf_counter() - t:.0f} s)",
+              flush=True)
+
+
+if __name__ == "__main__":
+    main(sys.argv[1], int(sys.argv[2]), sys.argv[3:])
