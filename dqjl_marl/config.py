@@ -298,3 +298,21 @@ def parse_overrides(items: list[str] | tuple[str, ...]) -> dict[str, Any]:
 def config_dir() -> Path:
     """The directory that holds the shipped configs (``scenarios/``, ``train/``, ``suites/``)."""
     return Path(__file__).resolve().parent / "configs"
+
+
+def shipped_path(folder: str, name_or_path: str | Path, what: str,
+                 or_path: bool = True) -> Path:
+    """A config file by its shipped name, ``configs/<folder>/<name>.yaml``, or, for a text
+    that ends in ``.yaml``/``.yml`` or holds a ``/``, that path as is. An unknown name is a
+    ConfigError naming ``what`` and listing the shipped names (``(or a YAML path)`` after them
+    with ``or_path``). The one resolver of suites, training recipes and reproduce profiles."""
+    text = str(name_or_path)
+    if text.endswith((".yaml", ".yml")) or "/" in text:
+        return Path(text)
+    path = config_dir() / folder / f"{text}.yaml"
+    if not path.is_file():
+        avail = sorted(p.stem for p in (config_dir() / folder).glob("*.yaml"))
+        raise ConfigError(f"unknown {what} {text!r}; available: {', '.join(avail)}"
+                          + (" (or a YAML path)" if or_path else ""))
+    return path
+

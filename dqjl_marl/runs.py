@@ -1,9 +1,10 @@
-"""The run-folder contract and the one atomic writer (files only; below ``train``).
+"""The run-folder contract, the statistics record of result files and the one atomic writer
+(files only; below ``train``).
 
-A training run folder, written by ``dqjl train`` (either trainer) and read by evaluation,
+A training run folder, written by ``dqjl train`` (every algorithm) and read by evaluation,
 ``dqjl variants``, ``dqjl learners``, ``dqjl reproduce`` and ``dqjl report``::
 
-    <run>/config.yaml         the resolved recipe (strict; a ``learner`` key: multi-agent run)
+    <run>/config.yaml         the resolved recipe (strict; its algorithm: :func:`algorithm_name`)
     <run>/metrics.csv         one row per logged event, ``kind`` = episode | update | eval | ...
     <run>/checkpoints/        last.pt (resume) and best.pt (best held-out score)
     <run>/eval.json           the final evaluation on the recipe's suite
@@ -11,14 +12,19 @@ A training run folder, written by ``dqjl train`` (either trainer) and read by ev
 
 A run is *complete* when ``summary.json`` says so; a folder with ``checkpoints/last.pt`` but no
 complete summary is *resumable*; any other existing folder is *partial* (started, never
-checkpointed) and is moved aside by :func:`set_aside`. A run's identity (scenario, algorithm,
-seed) is read from its ``config.yaml`` (:func:`run_identity`), never parsed from the folder
-name.
+checkpointed) and is moved aside by :func:`set_aside`; :func:`run_state` is the one rule that
+``dqjl variants`` and ``dqjl reproduce`` apply before training into a folder. A run's identity
+(scenario, algorithm, seed) is read from its ``config.yaml`` (:func:`run_identity`), never
+parsed from the folder name.
+
+Every mean in a result file is one record ``{"mean", "ci", "n"}`` (:func:`stat_record`,
+:func:`reduction_record`; the paired EMV reduction against siren is always named
+:data:`REDUCTION_KEY`); :func:`read_stat` also reads the older forms still on disk.
 
 :func:`write_atomic` is the one atomic writer of the package (text, bytes, or a callback that
 writes a file such as ``fig.savefig``/``torch.save``): every result file is either absent or
 whole. This module imports only the standard library, numpy, :mod:`dqjl_marl.config` and
-:mod:`dqjl_marl.core.params` (for :func:`scenario_params`).
+:mod:`dqjl_marl.core` (``params`` for :func:`scenario_params`, ``metrics`` for the records).
 """
 
 from __future__ import annotations
@@ -38,6 +44,7 @@ from typing import Any
 import numpy as np
 
 from dqjl_marl.config import from_mapping, read_yaml
+from dqjl_marl.core.metrics import MeanCI, mean_ci, paired_reduction
 from dqjl_marl.core.params import Params, load_preset, make_params
 
 _COUNTER = itertools.count()
@@ -95,7 +102,69 @@ def read_json(path: str | Path) -> Any | None:
         return None
 
 
+# Statistics records ---------------------------------------------------------------------------
+REDUCTION_KEY = "emv_reduction_vs_siren"
+"""The one name of the paired EMV passing time reduction against ``siren`` [%] in result files:
+a run's ``eval.json``, an evaluation's and a SUMO study's ``summary.json``."""
+
+
+def stat_record(values: Any) -> dict[str, float | int]:
+    """``{"mean", "ci", "n"}`` of the finite ``values`` (mean, 95% CI half-width, count:
+    :func:`dqjl_marl.core.mean_ci`): the one statistics record of every result file."""
+    return mean_ci(values).as_dict("ci")
+
+
+def reduction_record(baseline: Any, candidate: Any) -> dict[str, float | int]:
+    """:func:`stat_record`'s form of the paired reduction [%] of ``candidate`` against
+    ``baseline`` on the same scenarios (:func:`dqjl_marl.core.paired_reduction`)."""
+    return MeanCI(*paired_reduction(baseline, candidate)).as_dict("ci")
+
+
+OLD_KEYS = {"ci95": "ci", "reduction_pct": "mean",
+            "emv_time_reduction_vs_siren_pct": REDUCTION_KEY, "reduction_vs_siren": REDUCTION_KEY}
+"""Keys of result files written before the records were unified -> this version's keys: a
+run's ``eval.json`` had ``ci95`` and ``emv_time_reduction_vs_siren_pct``, a SUMO study's
+``summary.json`` ``ci95``, ``reduction_pct`` and ``reduction_vs_siren``."""
+
+
+def upgrade_keys(obj: Any) -> Any:
+    """A result file's parsed JSON with the keys of :data:`OLD_KEYS` renamed (recursively), so
+    that readers of this version's files read older ones too (:func:`read_eval`; the report
+    reads SUMO summaries through it)."""
+    if isinstance(obj, dict):
+        return {OLD_KEYS.get(k, k): upgrade_keys(v) for k, v in obj.items()}
+    if isinstance(obj, list):
+        return [upgrade_keys(v) for v in obj]
+    return obj
+
+
+def read_stat(record: Any) -> MeanCI | None:
+    """A statistics record of a result file as :class:`~dqjl_marl.core.MeanCI`, in the form
+    this version writes (:func:`stat_record`) or an older one, so that folders written before
+    the formats were unified stay readable: ``ci95`` for ``ci`` (runs' ``eval.json``, SUMO
+    summaries), ``reduction_pct`` for ``mean`` (SUMO reductions), a ``[mean, ci, n]`` list
+    (SUMO totals). None for None or an empty record."""
+    if not record:
+        return None
+    if isinstance(record, dict):
+        mean = record.get("mean", record.get("reduction_pct"))
+        ci = record.get("ci", record.get("ci95"))
+        n = record.get("n")
+    else:
+        mean, ci, n = [*record, None, None, None][:3]
+    nan = float("nan")
+    return MeanCI(nan if mean is None else float(mean), nan if ci is None else float(ci),
+                  0 if n is None else int(n))
+
+
 # Run folders ----------------------------------------------------------------------------------
+def safe_name(label: str) -> str:
+    """``label`` as a folder name: every character but letters, digits and ``-_.+=`` -> ``_``
+    (the evaluation folders of ``dqjl evaluate``, ``dqjl reproduce`` and its learned
+    controllers)."""
+    return "".join(ch if ch.isalnum() or ch in "-_.+=" else "_" for ch in label)
+
+
 def scenario_params(scenario: str, overrides: dict[str, Any] | None = None) -> Params:
     """A preset name or a scenario YAML path (plus a recipe's ``env_overrides``) -> Params."""
     params = load_preset(scenario)
@@ -124,19 +193,27 @@ def read_run_mapping(run_dir: str | Path) -> dict[str, Any]:
     return read_yaml(path)
 
 
-def is_marl_run(run_dir: str | Path) -> bool:
-    """Whether a run folder holds a multi-agent run (its config has a ``learner`` key)."""
-    return "learner" in read_run_mapping(run_dir)
+ALGORITHM_KEYS = ("algorithm", "learner", "variant")
+"""The config keys that name a run's algorithm, in the order they are looked up: ``algorithm``
+(the learning recipes ``dqfd``, ``marl_dqfd``), ``learner`` (the multi-agent learners),
+``variant`` (the DQN family); :mod:`dqjl_marl.train.registry` dispatches on the same keys."""
+
+
+def algorithm_name(config: dict[str, Any]) -> str | None:
+    """The algorithm a recipe or run config mapping names (:data:`ALGORITHM_KEYS`), or None."""
+    for key in ALGORITHM_KEYS:
+        if config.get(key):
+            return str(config[key])
+    return None
 
 
 def run_identity(run_dir: str | Path) -> dict[str, Any]:
     """``{"scenario", "algorithm", "seed", "env_overrides"}`` of a run, from its config.yaml.
 
-    ``algorithm`` is the centralized ``variant`` or the multi-agent ``learner``.
+    ``algorithm`` is :func:`algorithm_name` of the config (``dqfd``, ``iql``, ``ddqn``, ...).
     """
     data = read_run_mapping(run_dir)
-    return {"scenario": data.get("scenario"),
-            "algorithm": data.get("learner", data.get("variant")),
+    return {"scenario": data.get("scenario"), "algorithm": algorithm_name(data),
             "seed": data.get("seed"), "env_overrides": dict(data.get("env_overrides") or {})}
 
 
@@ -146,8 +223,10 @@ def read_summary(run_dir: str | Path) -> dict[str, Any] | None:
 
 
 def read_eval(run_dir: str | Path) -> dict[str, Any] | None:
-    """The run's final evaluation ``eval.json`` (None if missing)."""
-    return read_json(Path(run_dir) / "eval.json")
+    """The run's final evaluation ``eval.json`` (None if missing), in this version's keys
+    (:func:`upgrade_keys`: files from before the records were unified read the same)."""
+    data = read_json(Path(run_dir) / "eval.json")
+    return None if data is None else upgrade_keys(data)
 
 
 def is_complete(run_dir: str | Path) -> bool:
@@ -159,6 +238,28 @@ def is_complete(run_dir: str | Path) -> bool:
 def is_resumable(run_dir: str | Path) -> bool:
     """Whether the run has a ``last`` checkpoint to continue from."""
     return (Path(run_dir) / "checkpoints" / "last.pt").is_file()
+
+
+RUN_STATES = ("new", "complete", "resumable", "partial")
+
+
+def run_state(run_dir: str | Path, episodes: int | None = None) -> str:
+    """What to do with a run folder before training into it: the one skip/resume rule of
+    ``dqjl variants`` and ``dqjl reproduce`` (every algorithm).
+
+    ``complete``: :func:`is_complete` and at least ``episodes`` trained (skip it);
+    ``resumable``: :func:`is_resumable` (continue it, to ``episodes`` when that is more);
+    ``partial``: it exists but has nothing to resume (:func:`set_aside`, then train afresh);
+    ``new``: no folder.
+    """
+    run_dir = Path(run_dir)
+    if is_complete(run_dir):
+        done = (read_summary(run_dir) or {}).get("episodes", 0)
+        if episodes is None or done >= episodes:
+            return "complete"
+    if is_resumable(run_dir):
+        return "resumable"
+    return "partial" if run_dir.exists() else "new"
 
 
 def set_aside(run_dir: str | Path) -> Path:

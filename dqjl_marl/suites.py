@@ -15,7 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
-from dqjl_marl.config import ConfigError, config_dir, from_mapping, read_yaml
+from dqjl_marl.config import ConfigError, from_mapping, read_yaml, shipped_path
 from dqjl_marl.core import keys_from_seeds, make_params, sample
 from dqjl_marl.core.params import Params
 from dqjl_marl.core.scenario import n_from_spacing
@@ -109,17 +109,14 @@ class Suite:
 
 
 def suite_path(name: str) -> Path:
-    path = config_dir() / "suites" / f"{name}.yaml"
-    if not path.is_file():
-        avail = sorted(p.stem for p in (config_dir() / "suites").glob("*.yaml"))
-        raise ConfigError(f"unknown suite {name!r}; available: {', '.join(avail)} (or a YAML path)")
-    return path
+    """A shipped suite's YAML file by name, or a YAML path as is
+    (:func:`dqjl_marl.config.shipped_path`)."""
+    return shipped_path("suites", name, "suite")
 
 
 def load_suite(name_or_path: str | Path) -> Suite:
     """A shipped suite by name, or a suite YAML file; strict like every config."""
-    text = str(name_or_path)
-    path = Path(text) if text.endswith((".yaml", ".yml")) or "/" in text else suite_path(text)
+    path = suite_path(str(name_or_path))
     suite = from_mapping(Suite, read_yaml(path), source=str(path))
     K = suite.params().max_vehicles  # fail early on a bad preset
     for cell in suite.cells():  # ... and on a cell that can never be built

@@ -27,17 +27,13 @@ from typing import Any
 
 import numpy as np
 
-from dqjl_marl.runs import run_identity, write_atomic
+from dqjl_marl.runs import run_identity, safe_name, write_atomic
 
 #: The rules every learned controller is tabled against (on its own model).
 BASELINES = ("siren", "none", "safe_sequential")
 #: The policies of the animated episode beside the learned controller.
 EPISODE_RULES = ("siren", "safe_sequential")
 REALISTIC = "realistic"
-
-
-def _safe(label: str) -> str:
-    return "".join(ch if ch.isalnum() or ch in "-_.+=" else "_" for ch in label)
 
 
 def mean_return(folder: str | Path) -> float:
@@ -53,7 +49,7 @@ def group_by_model(run_dirs: list[str]) -> dict[str, dict[str, Any]]:
     for r in run_dirs:
         ident = run_identity(r)
         scenario, ov = str(ident["scenario"]), dict(sorted(ident["env_overrides"].items()))
-        name = _safe(Path(scenario).stem + ("__" + ",".join(f"{k}={v}" for k, v in ov.items())
+        name = safe_name(Path(scenario).stem + ("__" + ",".join(f"{k}={v}" for k, v in ov.items())
                                             if ov else ""))
         g = groups.setdefault(name, {"scenario": scenario, "env_overrides": ov, "runs": []})
         g["runs"].append(str(r))
@@ -75,7 +71,7 @@ def evaluate_learned(run_dirs: list[str], suite: str, indices: list[int] | None,
         folders: dict[str, str] = {}
         for spec in (*BASELINES, *g["runs"]):
             label = policy_label(spec)
-            folder = out / name / _safe(label)
+            folder = out / name / safe_name(label)
             log(f"[evaluate] learned controllers, model {name}: {label}")
             evaluate(spec, suite, out=folder, workers=workers, shard_size=shard_size,
                      preset=g["scenario"], overrides=g["env_overrides"] or None,

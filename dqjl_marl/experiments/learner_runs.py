@@ -5,7 +5,6 @@ split from :mod:`dqjl_marl.experiments.learners`, which re-exports every name.""
 from __future__ import annotations
 
 import math
-import warnings
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from glob import glob
@@ -16,7 +15,7 @@ import numpy as np
 
 from dqjl_marl import runs as run_files
 from dqjl_marl.config import ConfigError
-from dqjl_marl.runs import write_atomic
+from dqjl_marl.core import mean_ci
 
 REFERENCES = ("siren", "none")
 CURVE_METRICS = ("return", "clear_time", "collided")
@@ -36,10 +35,6 @@ ENV_NAME = "dqjl"
 
 
 # Files --------------------------------------------------------------------------------------
-def _atomic_write(path: Path, text: str) -> None:
-    write_atomic(path, text)
-
-
 def _json_default(o: Any) -> Any:
     if isinstance(o, np.integer):
         return int(o)
@@ -70,15 +65,20 @@ class Run:
 
     @property
     def centralized(self) -> bool:
-        return "variant" in self.config and "learner" not in self.config
+        """One central controller (the DQN family, ``dqfd``), not one policy per vehicle."""
+        from dqjl_marl.train.registry import algorithm_of
+
+        return not algorithm_of(self.config, str(self.path / "config.yaml")).multi_agent
 
 
 def run_label(config: dict[str, Any]) -> str:
-    """``<recipe>/<learner or variant>[-global][-key=value]`` of a run's config (``learner`` wins
-    over ``variant``; runs with the same label are seeds of one learner)."""
-    name = config.get("learner") or config.get("variant")
+    """``<recipe>/<algorithm>[-global][-key=value]`` of a run's config (the algorithm:
+    :func:`dqjl_marl.runs.algorithm_name`, e.g. ``dqfd``, ``iql``, ``ddqn``; runs with the same
+    label are seeds of one learner)."""
+    name = run_files.algorithm_name(config)
     if not name:
-        raise ConfigError("config.yaml has neither 'learner' nor 'variant'; valid: a dqjl run")
+        raise ConfigError(f"config.yaml names no algorithm (none of the keys "
+                          f"{', '.join(run_files.ALGORITHM_KEYS)}); valid: a dqjl run")
     # Settings that make a different learner, not another seed: global observations (the
     # decentralized default is local) and training-time scenario overrides such as rho.
     if config.get("observation", "local") != "local":
@@ -176,16 +176,11 @@ def nan_running_mean(x: np.ndarray, window: int) -> np.ndarray:
         return np.where(cnt > 0, (c[idx] - c[lo]) / np.maximum(cnt, 1), np.nan)
 
 
-def _t975(df: np.ndarray) -> np.ndarray:
-    from dqjl_marl.core import metrics as _m
-
-    return np.array([_m._t975(int(d)) for d in np.ravel(df)]).reshape(np.shape(df))
-
-
 def curve_band(curves: Sequence[tuple[np.ndarray, np.ndarray]], points: int = 200
                ) -> dict[str, np.ndarray] | None:
-    """Mean over seeds and 95% t CI half-width of curves ``(x, y)`` interpolated on a common
-    grid from the largest first x to the smallest last x (the range every seed covers)."""
+    """Mean over seeds, 95% t CI half-width and count (:func:`dqjl_marl.core.mean_ci` per grid
+    point) of curves ``(x, y)`` interpolated on a common grid from the largest first x to the
+    smallest last x (the range every seed covers)."""
     curves = [(x, y) for x, y in curves if x.size and np.isfinite(x).all()]
     if not curves:
         return None
@@ -199,13 +194,8 @@ def curve_band(curves: Sequence[tuple[np.ndarray, np.ndarray]], points: int = 20
         ok = np.isfinite(y)
         ys.append(np.interp(grid, x[ok], y[ok]) if ok.any() else np.full(points, np.nan))
     y = np.stack(ys)
-    n = np.isfinite(y).sum(0)
-    with np.errstate(invalid="ignore", divide="ignore"), warnings.catch_warnings():
-        warnings.simplefilter("ignore", RuntimeWarning)  # all-NaN columns: NaN is the answer
-        mean = np.nanmean(y, 0)
-        sd = np.nanstd(y, 0, ddof=1) if y.shape[0] > 1 else np.full(points, np.nan)
-        ci = np.where(n > 1, _t975(np.maximum(n - 1, 1)) * sd / np.sqrt(np.maximum(n, 1)),
-                      np.nan)
+    mean, ci, n = (np.array(col) for col in zip(*(mean_ci(y[:, k]) for k in range(points)),
+                                                strict=True))
     return {"x": grid, "mean": mean, "ci": ci, "n": n}
 
 

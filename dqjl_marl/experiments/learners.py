@@ -18,8 +18,15 @@ in the config) or decentralized (``learner:``), and writes into ``--out``::
     iqm.png, performance_profile.png, aggregates.json   rliable-style statistics (see below)
     summary.md                  what was done, the table and links to the figures
 
-Learner labels are ``<recipe>/<learner or variant>`` (e.g. ``paper/ddqn``); runs with the same
-label are seeds of one learner.
+Learner labels are ``<recipe>/<algorithm>`` (e.g. ``paper/ddqn``, ``best/dqfd``); runs with
+the same label are seeds of one learner.
+
+Why every run is evaluated again rather than read from its ``eval.json``: the table, the pooled
+CIs, the paired reduction and the marl-eval lists need the per-scenario rows (``eval.json`` has
+only the aggregates), on the suites and rho values asked for here (a run's ``eval.json`` is on
+its recipe's ``eval_suite`` and training model, which differ between learners), with ``siren``
+and ``none`` on the very same scenarios. The evaluation folders under ``evals/`` are
+``dqjl evaluate`` folders (the same code as ``dqjl evaluate``), so a rerun only reads them.
 
 marl-eval format (``id-marl-eval``, ``marl_eval.utils.data_processing_utils``)::
 
@@ -67,13 +74,11 @@ from dqjl_marl.experiments.learner_runs import (  # noqa: F401
     TRAINING_JSON_METRICS,
     EvalRecord,
     Run,
-    _atomic_write,
     _episode_values,
     _finite,
     _is_run_dir,
     _json_default,
     _rho_tag,
-    _t975,
     curve_band,
     expand_runs,
     group_runs,
@@ -99,6 +104,7 @@ from dqjl_marl.experiments.learner_stats import (  # noqa: F401
     score_matrices,
     stratified_bootstrap,
 )
+from dqjl_marl.runs import write_atomic
 
 
 # Evaluation ---------------------------------------------------------------------------------
@@ -328,8 +334,8 @@ def compare_learners(
         order = {k: i for i, k in enumerate([*groups, *REFERENCES])}
         rows.sort(key=lambda r: (r["suite"], order.get(r["learner"], 99), r["rho"]))
         table = table_markdown(rows)
-        _atomic_write(out / "table.md", table + "\n")
-        _atomic_write(out / "table.csv", table_csv(rows))
+        write_atomic(out / "table.md", table + "\n")
+        write_atomic(out / "table.csv", table_csv(rows))
         files["table"] = out / "table.md"
         for suite in dict.fromkeys(r["suite"] for r in rows):
             files[f"rho_{suite}"] = lp.rho_figure([r for r in rows if r["suite"] == suite],
@@ -341,14 +347,14 @@ def compare_learners(
             problems = check_marl_eval(d)
             if problems:
                 notes.append(f"{name}.json is not marl-eval consistent: " + "; ".join(problems[:5]))
-            _atomic_write(out / f"{name}.json", json.dumps(d, default=_json_default))
+            write_atomic(out / f"{name}.json", json.dumps(d, default=_json_default))
             files[name] = out / f"{name}.json"
-        _atomic_write(out / "marl_eval_refs.json", json.dumps(refs, indent=1))
+        write_atomic(out / "marl_eval_refs.json", json.dumps(refs, indent=1))
         agg = aggregates(data, refs, ["return", "emv_passing_time", "collision_rate"], reps=reps)
-        _atomic_write(out / "aggregates.json", json.dumps(agg, indent=1, default=_json_default))
+        write_atomic(out / "aggregates.json", json.dumps(agg, indent=1, default=_json_default))
         files["iqm"] = lp.iqm_figure(agg, out / "iqm.png")
         files["performance_profile"] = lp.profile_figure(agg, out / "performance_profile.png")
-    _atomic_write(out / "summary.md", summary_markdown(runs, groups, suites, rhos, episodes,
+    write_atomic(out / "summary.md", summary_markdown(runs, groups, suites, rhos, episodes,
                                                       table, files, notes, out))
     files["summary"] = out / "summary.md"
     return LearnersResult(out, table, rows, files, notes)

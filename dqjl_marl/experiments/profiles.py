@@ -10,7 +10,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from dqjl_marl.config import ConfigError, config_dir, field_checker, from_mapping, read_yaml
+from dqjl_marl.config import ConfigError, field_checker, from_mapping, read_yaml, shipped_path
 
 
 def _check_overrides(obj: Any, field: str) -> None:
@@ -59,6 +59,10 @@ class LearnerSpec:
     def __post_init__(self) -> None:
         field_checker(self)(bool(self.seeds), "seeds", "a non-empty list of ints")
         _check_overrides(self, "overrides")
+
+    def run_name(self, seed: int) -> str:
+        """The run folder's name under ``train/learners/``: recipe and seed."""
+        return f"{Path(self.recipe).stem}__s{seed}"
 
 
 @dataclass(frozen=True)
@@ -178,15 +182,8 @@ class Profile:
 
 
 def profile_path(name_or_path: str | Path) -> Path:
-    text = str(name_or_path)
-    if text.endswith((".yaml", ".yml")) or "/" in text:
-        return Path(text)
-    path = config_dir() / "reproduce" / f"{text}.yaml"
-    if not path.is_file():
-        avail = sorted(p.stem for p in (config_dir() / "reproduce").glob("*.yaml"))
-        raise ConfigError(f"unknown profile {text!r}; available: {', '.join(avail)} (or a YAML"
-                          " path)")
-    return path
+    """A shipped profile's YAML file by name, or a YAML path as is."""
+    return shipped_path("reproduce", name_or_path, "profile")
 
 
 def load_profile(name_or_path: str | Path) -> Profile:

@@ -21,11 +21,13 @@ what to train, evaluate and simulate. The run folder ``OUT`` (default ``runs/rep
 
 Stages run in order ``train -> evaluate -> sumo -> report``. A stage whose marker holds the
 hash of its current inputs (its profile section and the upstream markers) is skipped; an
-interrupted stage is rerun and resumes through the resumable pieces below it (finished training
-runs are skipped and checkpointed ones resumed, evaluation shards and SUMO episodes already
-written are kept). The independent units (training runs, evaluation shards, SUMO episodes) go
-through one :mod:`~dqjl_marl.experiments.executor` (``process`` or ``ray``); results are the
-same with either.
+interrupted stage is rerun and resumes through the resumable pieces below it (every training
+run, of any algorithm, is trained in-process through
+:func:`dqjl_marl.train.registry.train_or_resume`: finished runs are skipped, checkpointed ones
+resumed, started ones set aside; evaluation shards and SUMO episodes already written are
+kept). The independent units (training runs, evaluation shards, SUMO episodes) go through one
+:mod:`~dqjl_marl.experiments.executor` (``process`` or ``ray``); results are the same with
+either.
 """
 
 from __future__ import annotations
@@ -35,8 +37,6 @@ import hashlib
 import json
 import os
 import shutil
-import subprocess
-import sys
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
@@ -47,6 +47,7 @@ import yaml
 
 from dqjl_marl.config import ConfigError
 from dqjl_marl.config import to_dict as _to_dict
+from dqjl_marl.experiments.learned import mean_return
 from dqjl_marl.experiments.profiles import (  # noqa: F401 (re-exported)
     BestSpec,
     CentralSpec,
@@ -59,7 +60,7 @@ from dqjl_marl.experiments.profiles import (  # noqa: F401 (re-exported)
     load_profile,
     profile_path,
 )
-from dqjl_marl.runs import find_runs, run_identity, write_atomic
+from dqjl_marl.runs import find_runs, read_json, run_identity, safe_name, write_atomic
 
 STAGES = ("train", "evaluate", "sumo", "report")
 BEST_TRAINED = "best_trained"
@@ -73,22 +74,9 @@ def _hash(obj: Any) -> str:
     return hashlib.sha256(json.dumps(obj, sort_keys=True, default=str).encode()).hexdigest()[:16]
 
 
-def _atomic_write(path: Path, text: str) -> None:
-    write_atomic(path, text)
-
-
 def read_marker(out: Path, stage: str) -> dict[str, Any] | None:
-    path = Path(out) / "stages" / f"{stage}.json"
-    if not path.is_file():
-        return None
-    try:
-        return json.loads(path.read_text())
-    except json.JSONDecodeError:
-        return None
-
-
-def _safe(label: str) -> str:
-    return "".join(ch if ch.isalnum() or ch in "-_.+=" else "_" for ch in label)
+    """The done-marker of ``stage`` (None while it is missing or half-written)."""
+    return read_json(Path(out) / "stages" / f"{stage}.json")
 
 
 def _subset(suite_ref: str, per_cell: int | None) -> list[int] | None:
@@ -115,29 +103,15 @@ class Context:
 
 # Stage: train --------------------------------------------------------------------------------
 def learner_job(recipe: str, seed: int, overrides: dict[str, Any], run_dir: str) -> dict:
-    """Train one ``dqjl train`` recipe into ``run_dir`` (an executor unit; skipped when its
-    done-file exists, a started run is set aside and trained afresh). Uses the ``dqjl train``
-    command line, the stable interface of every recipe family."""
-    run = Path(run_dir)
-    done = run.with_name(run.name + ".done.json")
-    if done.is_file():
-        return json.loads(done.read_text())
-    if run.exists():
-        stamp = _dt.datetime.now(_dt.UTC).strftime("%Y%m%dT%H%M%SZ")
-        run.rename(run.with_name(f"{run.name}.partial-{stamp}"))
-    ov = {"seed": seed, "progress": False, **overrides}
-    args = [f"{k}={json.dumps(v) if not isinstance(v, str) else v}" for k, v in ov.items()]
-    cmd = [sys.executable, "-c", "from dqjl_marl.cli import main; main()", "train",
-           "--config", recipe, "--run-dir", str(run), *args]
-    t0 = time.monotonic()
-    res = subprocess.run(cmd, capture_output=True, text=True)
-    if res.returncode != 0:
-        raise RuntimeError(f"`dqjl train --config {recipe}` (seed {seed}) failed with exit "
-                           f"code {res.returncode}:\n{res.stderr[-2000:]}")
-    info = {"recipe": recipe, "seed": seed, "run_dir": str(run),
-            "wall_s": time.monotonic() - t0}
-    _atomic_write(done, json.dumps(info, indent=2))
-    return info
+    """Train, resume or skip one recipe's run in ``run_dir`` (an executor unit), in-process:
+    the recipe with ``seed``, ``progress: false`` and the profile's ``overrides``, through
+    :func:`dqjl_marl.train.registry.train_or_resume` (the rule of ``dqjl variants`` too: a
+    complete run is skipped, a checkpointed one resumed, a partial one set aside). Returns the
+    run's summary."""
+    from dqjl_marl.train.registry import load_config, train_or_resume
+
+    cfg = load_config(recipe, {"seed": seed, "progress": False, **overrides})
+    return train_or_resume(cfg, Path(run_dir))
 
 
 def stage_train(ctx: Context) -> dict[str, Any]:
@@ -157,17 +131,13 @@ def stage_train(ctx: Context) -> dict[str, Any]:
                  and (ident := run_identity(p))["algorithm"] in c.variants
                  and ident["seed"] in c.seeds]
     learners = ctx.out / "train" / "learners"
-    jobs = [(ls.recipe, s, dict(ls.overrides),
-             str((learners / f"{Path(ls.recipe).stem}__s{s}").resolve()))
+    jobs = [(ls.recipe, s, dict(ls.overrides), str((learners / ls.run_name(s)).resolve()))
             for ls in prof.decentralized for s in ls.seeds]
     best = ctx.out / "train" / "best"
     best_jobs = [(bs.recipe, s, {"scenario": bs.scenario, **dict(bs.overrides)},
                   str((best / bs.run_name(s)).resolve())) for bs in prof.best for s in bs.seeds]
     if jobs or best_jobs:
         ctx.log(f"[train] {len(jobs)} decentralized run(s), {len(best_jobs)} best-recipe run(s)")
-        for d in (learners if jobs else None, best if best_jobs else None):
-            if d is not None:
-                d.mkdir(parents=True, exist_ok=True)
         for _ in ctx.executor.map(learner_job, jobs + best_jobs):  # one pool: both in parallel
             pass
     learner_runs = [j[3] for j in jobs]
@@ -201,7 +171,7 @@ def stage_evaluate(ctx: Context, trained: dict[str, Any]) -> dict[str, Any]:
     order = ["siren", *[s for s in specs if s != "siren"]]  # siren first: the others' baseline
     for spec in order:
         label = policy_label(spec)
-        folder = ev_dir / _safe(label)
+        folder = ev_dir / safe_name(label)
         ctx.log(f"[evaluate] {label}")
         evaluate(spec, e.suite, out=folder, workers=ctx.workers, shard_size=e.shard_size,
                  indices=indices, progress=ctx.progress,
@@ -209,7 +179,7 @@ def stage_evaluate(ctx: Context, trained: dict[str, Any]) -> dict[str, Any]:
         folders[label] = str(folder)
     labels = list(folders)
     compare([folders[k] for k in labels], ev_dir / "compare_all", figures=False)
-    key = _key_policies(labels, trained, folders)
+    key = _key_policies(labels, trained, folders, ctx.profile)
     ts = e.time_space_index if e.time_space_index is not None else _reference_index(e.suite,
                                                                                   indices)
     compare([folders[k] for k in key], ev_dir / "compare", figures=True, time_space_index=ts)
@@ -226,29 +196,24 @@ def stage_evaluate(ctx: Context, trained: dict[str, Any]) -> dict[str, Any]:
             "best_trained_why": why, "time_space_index": ts, "learned": learned}
 
 
-def _key_policies(labels: list[str], trained: dict[str, Any],
-                  folders: dict[str, str]) -> list[str]:
+def _key_policies(labels: list[str], trained: dict[str, Any], folders: dict[str, str],
+                  prof: Profile) -> list[str]:
     """The policies of the figures: the rules and the planner, the best centralized run and
     the best run of each decentralized recipe (every run makes the figures unreadable; the
-    full table has them all)."""
+    full table has them all). A trained run's label is its folder's name; the recipes' runs
+    are named by the profile (:meth:`LearnerSpec.run_name`), never parsed."""
     central = {Path(p).name for p in trained["central"]}
     learners = {Path(p).name for p in trained["learners"]}
+    fams: dict[str, list[str]] = {"central": [lab for lab in labels if lab in central]}
+    for ls in prof.decentralized:
+        members = fams.setdefault(Path(ls.recipe).stem, [])
+        members += [n for s in ls.seeds if (n := ls.run_name(s)) in labels and n in learners
+                    and n not in members]
     key = [lab for lab in labels if lab not in central | learners]
-    fams: dict[str, list[str]] = {}
-    for lab in labels:
-        if lab in central:
-            fams.setdefault("central", []).append(lab)
-        elif lab in learners:
-            fams.setdefault(lab.rsplit("__s", 1)[0], []).append(lab)
     for members in fams.values():
-        key.append(max(members, key=lambda lab: _mean_return(folders[lab])))
+        if members:
+            key.append(max(members, key=lambda lab: mean_return(folders[lab])))
     return key
-
-
-def _mean_return(folder: str | Path) -> float:
-    s = json.loads((Path(folder) / "summary.json").read_text())
-    ret = s["overall"]["return"]["mean"]
-    return ret if ret == ret else -float("inf")
 
 
 def _reference_index(suite_ref: str, indices: list[int] | None) -> int | None:
@@ -278,7 +243,7 @@ def _best_trained(folders: dict[str, str], trained: dict[str, Any],
     runs = [p for p in trained["central"] + trained["learners"] if Path(p).name in folders]
     if not runs:
         return None, "no trained run"
-    return (max(runs, key=lambda p: _mean_return(folders[Path(p).name])),
+    return (max(runs, key=lambda p: mean_return(folders[Path(p).name])),
             "the trained run with the highest mean return in the MDP evaluation")
 
 
@@ -345,7 +310,7 @@ def run_reproduce(
     workers = os.cpu_count() or 1 if workers is None else int(workers)
     if workers < 1:
         raise ConfigError(f"workers = {workers} is invalid; valid: >= 1")
-    _atomic_write(out / "profile.yaml", yaml.safe_dump(_to_dict(prof), sort_keys=False))
+    write_atomic(out / "profile.yaml", yaml.safe_dump(_to_dict(prof), sort_keys=False))
     command = command or "dqjl reproduce --profile " + prof.name
     ex = None
     markers: dict[str, dict[str, Any]] = {}
@@ -395,7 +360,7 @@ def run_reproduce(
             marker = {"stage": stage, "inputs_hash": h, "wall_s": time.monotonic() - t0,
                       "finished": _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds"),
                       "outputs": result}
-            _atomic_write(out / "stages" / f"{stage}.json", json.dumps(marker, indent=2))
+            write_atomic(out / "stages" / f"{stage}.json", json.dumps(marker, indent=2))
             markers[stage] = marker
             upstream[stage] = h
             log(f"[{stage}] finished in {marker['wall_s']:.0f} s")

@@ -35,22 +35,13 @@ def job_config(recipe: str, variant: str, seed: int, episodes: int | None,
 
 def run_job(recipe: str, variant: str, seed: int, episodes: int | None, out: str,
             extra: dict[str, Any]) -> dict[str, Any]:
-    """Train (or resume, or skip) one run; returns its summary. Runs in a worker process."""
-    from dqjl_marl.train.central_dqn import CentralDQNTrainer, resume
+    """Train, resume or skip one run (:func:`dqjl_marl.train.registry.train_or_resume`);
+    returns its summary. Runs in a worker process."""
+    from dqjl_marl.train.registry import train_or_resume
 
     cfg = job_config(recipe, variant, seed, episodes, extra)
     params = runs.scenario_params(cfg.scenario, cfg.env_overrides)
-    run_dir = Path(out) / f"{params.name}__{variant}__s{seed}"
-    if runs.is_complete(run_dir):
-        summary = runs.read_summary(run_dir)
-        if summary.get("episodes", 0) >= cfg.episodes:
-            return {**summary, "skipped": True}
-    if runs.is_resumable(run_dir):
-        out_ = resume(run_dir, {"episodes": cfg.episodes, "progress": False})
-        return out_["summary"]
-    if run_dir.exists():  # started but never checkpointed: keep it aside, start afresh
-        runs.set_aside(run_dir)
-    return CentralDQNTrainer(cfg, run_dir).run()["summary"]
+    return train_or_resume(cfg, Path(out) / f"{params.name}__{variant}__s{seed}")
 
 
 def run_comparison(
@@ -135,7 +126,7 @@ def summarize_comparison(out: Path, recipe: str, variants: list[str], seeds: lis
         for key in ("return", "clear_time", "emv_passing_time", "collided"):
             vals = [e[key]["mean"] for e in evals]
             if len(vals) == 1:  # one seed: the CI over the held-out scenarios
-                row[f"eval_{key}"] = (evals[0][key]["mean"], evals[0][key]["ci95"])
+                row[f"eval_{key}"] = (evals[0][key]["mean"], evals[0][key]["ci"])
             else:
                 row[f"eval_{key}"] = _ci(vals) if vals else (math.nan, math.nan)
         rows.append(row)
@@ -154,10 +145,10 @@ def summarize_comparison(out: Path, recipe: str, variants: list[str], seeds: lis
         )
     for name, st in baselines.items():
         lines.append(
-            f"| {name} (rule) | - | {_fmt(st['return']['mean'], st['return']['ci95'])} | "
-            f"{_fmt(st['clear_time']['mean'], st['clear_time']['ci95'], 2)} | "
-            f"{_fmt(st['emv_passing_time']['mean'], st['emv_passing_time']['ci95'], 2)} | "
-            f"{_fmt(st['collided']['mean'], st['collided']['ci95'], 3)} | - | - |"
+            f"| {name} (rule) | - | {_fmt(st['return']['mean'], st['return']['ci'])} | "
+            f"{_fmt(st['clear_time']['mean'], st['clear_time']['ci'], 2)} | "
+            f"{_fmt(st['emv_passing_time']['mean'], st['emv_passing_time']['ci'], 2)} | "
+            f"{_fmt(st['collided']['mean'], st['collided']['ci'], 3)} | - | - |"
         )
     note = ("Learned rows: mean over seeds ± 95% CI across seeds of each seed's mean on the "
             "held-out suite (with one seed: ± 95% CI over the scenarios); rule rows: mean ± 95% "

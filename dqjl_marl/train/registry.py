@@ -18,11 +18,12 @@ from pathlib import Path
 from types import ModuleType
 from typing import Any
 
-from dqjl_marl.config import ConfigError, config_dir, from_mapping, override, read_yaml
-from dqjl_marl.runs import read_run_config, read_run_mapping
+from dqjl_marl import runs
+from dqjl_marl.config import ConfigError, from_mapping, override, read_yaml, shipped_path
+from dqjl_marl.runs import ALGORITHM_KEYS, read_run_config, read_run_mapping
 
 CHECKPOINTS = ("best", "last")
-KEYS = ("algorithm", "learner", "variant")
+KEYS = ALGORITHM_KEYS
 """The recipe keys that name an algorithm, in the order they are looked up."""
 
 
@@ -81,6 +82,8 @@ class Algorithm:
     _module: Callable[[], ModuleType]
     _schema: Callable[[], type]
     _trainer: Callable[[], type]
+    multi_agent: bool = False
+    """Decentralized (one policy per vehicle) rather than one central controller."""
 
     @property
     def schema(self) -> type:
@@ -106,7 +109,8 @@ def _dqn(name: str) -> Algorithm:
 
 def _multi_agent(name: str, schema: str) -> Algorithm:
     return Algorithm(name, "learner", f"marl_{name}", _marl,
-                     lambda: getattr(_marl_config(), schema), lambda: _marl().TRAINERS[name])
+                     lambda: getattr(_marl_config(), schema), lambda: _marl().TRAINERS[name],
+                     multi_agent=True)
 
 
 ALGORITHMS: dict[str, Algorithm] = {a.name: a for a in (
@@ -117,7 +121,8 @@ ALGORITHMS: dict[str, Algorithm] = {a.name: a for a in (
     Algorithm("dqfd", "algorithm", "best_central", _dqfd,
               lambda: _dqfd().DQfDConfig, lambda: _dqfd().DQfDTrainer),
     Algorithm("marl_dqfd", "algorithm", "best_marl", _marl_dqfd,
-              lambda: _marl_dqfd().MarlDQfDConfig, lambda: _marl_dqfd().MarlDQfDTrainer),
+              lambda: _marl_dqfd().MarlDQfDConfig, lambda: _marl_dqfd().MarlDQfDTrainer,
+              multi_agent=True),
     Algorithm("pqn", "algorithm", "pqn", _pqn,
               lambda: _pqn().PQNConfig, lambda: _pqn().PQNTrainer),
 )}
@@ -151,14 +156,7 @@ def algorithm_of(data: Mapping[str, Any], source: str | None = None) -> Algorith
 # Recipes and run configs ----------------------------------------------------------------------
 def recipe_path(name_or_path: str | Path) -> Path:
     """``paper_ddqn`` -> the shipped recipe file; a path is returned as is."""
-    text = str(name_or_path)
-    if text.endswith((".yaml", ".yml")) or "/" in text:
-        return Path(text)
-    path = config_dir() / "train" / f"{text}.yaml"
-    if not path.is_file():
-        avail = sorted(p.stem for p in (config_dir() / "train").glob("*.yaml"))
-        raise ConfigError(f"unknown training recipe {text!r}; available: {', '.join(avail)}")
-    return path
+    return shipped_path("train", name_or_path, "training recipe", or_path=False)
 
 
 def load_config(name_or_path: str | Path, overrides: dict[str, Any] | None = None):
@@ -200,6 +198,23 @@ def resume(run_dir: Path, overrides: dict[str, Any] | None = None) -> dict[str, 
 
     alg = algorithm_of_run(run_dir)
     return resume_with(alg.trainer, alg.schema, run_dir, overrides)
+
+
+def train_or_resume(cfg: Any, run_dir: Path) -> dict[str, Any]:
+    """Bring the run folder ``run_dir`` of ``cfg`` to ``cfg.episodes`` episodes by the one rule
+    of :func:`dqjl_marl.runs.run_state`: a complete run is skipped, a checkpointed one resumed
+    (``episodes`` and ``progress`` from ``cfg``), a partial one set aside and trained afresh, a
+    new one trained. Returns its ``summary.json`` (``"skipped": True`` when it was complete).
+    ``dqjl variants`` and ``dqjl reproduce`` train every run through here, in-process."""
+    run_dir = Path(run_dir)
+    state = runs.run_state(run_dir, cfg.episodes)
+    if state == "complete":
+        return {**runs.read_summary(run_dir), "skipped": True}
+    if state == "resumable":
+        return resume(run_dir, {"episodes": cfg.episodes, "progress": cfg.progress})["summary"]
+    if state == "partial":  # started but never checkpointed: keep it aside, start afresh
+        runs.set_aside(run_dir)
+    return train(cfg, run_dir)["summary"]
 
 
 def load_policy(run_dir: str | Path, checkpoint: str = "best"):

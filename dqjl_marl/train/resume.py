@@ -78,7 +78,8 @@ def prepare_resume(run_dir: Path, schema: type, fmt: str,
         )
     cfg = override(stored, {k: v for k, (_, v) in changed.items()}, source="resume")
     done = int(data["counters"]["episodes_done"])
-    if cfg.episodes < done:
+    # (a batched trainer may end past its own budget: only a changed budget is checked)
+    if cfg.episodes != stored.episodes and cfg.episodes < done:
         src = changed.get("episodes", ("",))[0]
         raise ConfigError(
             f"config key 'episodes' = {cfg.episodes} (from {src}) is invalid on resume: the "
