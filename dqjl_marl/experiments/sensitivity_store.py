@@ -102,10 +102,6 @@ class _Appender:
         self.fh.close()
 
 
-def _atomic_write(path: Path, text: str | bytes) -> None:
-    write_atomic(path, text, mkdir=False)
-
-
 def _check_study_file(out: Path, spec: StudySpec) -> None:
     path = out / "study.json"
     from dqjl_marl.sumo.network import sumo_version
@@ -136,4 +132,4 @@ def _check_study_file(out: Path, spec: StudySpec) -> None:
 
         union = set(have.get("systems", [])) | set(spec.systems)
         want["systems"] = [s for s in SYSTEMS if s in union]
-    _atomic_write(path, json.dumps(want, indent=2) + "\n")
+    write_atomic(path, json.dumps(want, indent=2) + "\n")

@@ -12,13 +12,13 @@ from typing import Any
 
 import numpy as np
 
-from dqjl_marl.core.metrics import format_mean_ci, mean_ci, paired_reduction
+from dqjl_marl.core.metrics import format_mean_ci
 from dqjl_marl.experiments.sensitivity_store import (
     REFERENCE,
-    _atomic_write,
     read_rows,
 )
 from dqjl_marl.report.sensitivity_plots import plot_heatmap, plot_sensitivity
+from dqjl_marl.runs import REDUCTION_KEY, read_stat, reduction_record, stat_record, write_atomic
 
 
 def _num(v: str) -> float:
@@ -77,9 +77,8 @@ def summarize(out: str | Path, with_mdp: bool = True) -> dict[str, Any]:
         for sp, vb in cells:
             vals = [_num(r["emv_passing_time"]) for r in by[s].values()
                     if _num(r["spacing"]) == sp and _num(r["v_b"]) == vb]
-            m, h, n = mean_ci(np.array(vals))
-            per_cell[s][f"{sp:g}/{vb:g}"] = {"spacing": sp, "v_b": vb, "mean": m, "ci95": h,
-                                            "n": n}
+            per_cell[s][f"{sp:g}/{vb:g}"] = {"spacing": sp, "v_b": vb,
+                                            **stat_record(np.array(vals))}
     reductions: dict[str, dict[str, Any]] = {}
     if "siren" in by:
         base = by["siren"]
@@ -92,33 +91,32 @@ def summarize(out: str | Path, with_mdp: bool = True) -> dict[str, Any]:
                        and _num(r["v_b"]) == vb and i in by[s]]
                 b = np.array([_num(base[i]["emv_passing_time"]) for i in idx])
                 c = np.array([_num(by[s][i]["emv_passing_time"]) for i in idx])
-                red, h, n = paired_reduction(b, c)
-                reductions[s][f"{sp:g}/{vb:g}"] = {"spacing": sp, "v_b": vb, "reduction_pct": red,
-                                                  "ci95": h, "n": n}
+                reductions[s][f"{sp:g}/{vb:g}"] = {"spacing": sp, "v_b": vb,
+                                                  **reduction_record(b, c)}
             allidx = [i for i in base if i in by[s]]
-            red, h, n = paired_reduction(
+            reductions[s]["all"] = reduction_record(
                 np.array([_num(base[i]["emv_passing_time"]) for i in allidx]),
                 np.array([_num(by[s][i]["emv_passing_time"]) for i in allidx]))
-            reductions[s]["all"] = {"reduction_pct": red, "ci95": h, "n": n}
     ref_key = f"{REFERENCE['spacing']:g}/{REFERENCE['v_b']:g}"
     reference = {
         "cell": REFERENCE,
         "passing_time": {s: per_cell[s].get(ref_key) for s in systems},
-        "reduction_vs_siren": {s: reductions.get(s, {}).get(ref_key) for s in reductions},
+        REDUCTION_KEY: {s: reductions.get(s, {}).get(ref_key) for s in reductions},
     }
     totals = {}
     for s in systems:
         r_s = list(by[s].values())
         totals[s] = {
             "episodes": len(r_s),
-            "emv_passing_time": mean_ci(np.array([_num(r["emv_passing_time"]) for r in r_s])),
-            "clear_time": mean_ci(np.array([_num(r["clear_time"]) for r in r_s])),
+            "emv_passing_time": stat_record(np.array([_num(r["emv_passing_time"])
+                                                      for r in r_s])),
+            "clear_time": stat_record(np.array([_num(r["clear_time"]) for r in r_s])),
             "collision_rate": float(np.mean([_num(r["collided"]) for r in r_s])) if r_s else 0,
             "blocked_rate": float(np.mean([not np.isfinite(_num(r["emv_passing_time"]))
                                            for r in r_s])) if r_s else 0,
             "emergency_brake_rate": float(np.mean([_num(r["n_emergency_brakes"]) > 0
                                                    for r in r_s])) if r_s else 0,
-            "n_instructed": mean_ci(np.array([_num(r["n_instructed"]) for r in r_s])),
+            "n_instructed": stat_record(np.array([_num(r["n_instructed"]) for r in r_s])),
             "wall_s_median": float(np.median([_num(r["wall_s"]) for r in r_s])) if r_s else 0,
         }
     seeds = sorted({int(r["seed"]) for r in rows})
@@ -136,16 +134,16 @@ def summarize(out: str | Path, with_mdp: bool = True) -> dict[str, Any]:
                    for r in failed],
         "totals": totals,
         "passing_time_per_cell": per_cell,
-        "reduction_vs_siren": reductions,
+        REDUCTION_KEY: reductions,
         "reference_cell": reference,
     }
     if with_mdp:
         idx = sorted({int(r["index"]) for r in ok})
         if idx:
             summary["mdp_vs_sumo"] = _mdp_vs_sumo(out, study, by, idx)
-    _atomic_write(out / "summary.json", json.dumps(summary, indent=2, default=_json) + "\n")
-    _atomic_write(out / "summary.md", _markdown(summary))
-    _atomic_write(out / "cells.csv", _cells_csv(per_cell, reductions))
+    write_atomic(out / "summary.json", json.dumps(summary, indent=2, default=_json) + "\n")
+    write_atomic(out / "summary.md", _markdown(summary))
+    write_atomic(out / "cells.csv", _cells_csv(per_cell, reductions))
     with contextlib.suppress(ImportError):
         plot_sensitivity(per_cell, out / "sensitivity.png")
         if reductions:
@@ -155,14 +153,14 @@ def summarize(out: str | Path, with_mdp: bool = True) -> dict[str, Any]:
 
 def _cells_csv(per_cell: dict[str, dict], reductions: dict[str, dict]) -> str:
     """One row per (system, cell): mean passing time with CI, reduction against siren with CI."""
-    lines = ["system,spacing,v_b,n,emv_passing_time_mean,emv_passing_time_ci95,"
-             "reduction_vs_siren_pct,reduction_ci95"]
+    lines = [f"system,spacing,v_b,n,emv_passing_time_mean,emv_passing_time_ci,"
+             f"{REDUCTION_KEY}_mean,{REDUCTION_KEY}_ci"]
     for s, cells in per_cell.items():
         for key, c in sorted(cells.items(), key=lambda kv: (kv[1]["spacing"], kv[1]["v_b"])):
             r = reductions.get(s, {}).get(key, {})
             lines.append(
-                f"{s},{c['spacing']:g},{c['v_b']:g},{c['n']},{c['mean']:.4f},{c['ci95']:.4f},"
-                f"{r.get('reduction_pct', math.nan):.4f},{r.get('ci95', math.nan):.4f}")
+                f"{s},{c['spacing']:g},{c['v_b']:g},{c['n']},{c['mean']:.4f},{c['ci']:.4f},"
+                f"{r.get('mean', math.nan):.4f},{r.get('ci', math.nan):.4f}")
     return "\n".join(lines) + "\n"
 
 
@@ -193,22 +191,20 @@ def _mdp_vs_sumo(out: Path, study: dict, by: dict, idx: list[int]) -> list[dict[
                          f"{sc[j]:.4f},{int(mcol[j])},{int(scol[j])}")
         table.append({
             "mdp_policy": core_name, "sumo_system": sys_name, "n": len(common),
-            "mdp_emv_passing_time": mean_ci(mp_), "sumo_emv_passing_time": mean_ci(sp_),
-            "mdp_clear_time": mean_ci(mc), "sumo_clear_time": mean_ci(sc),
+            "mdp_emv_passing_time": stat_record(mp_), "sumo_emv_passing_time": stat_record(sp_),
+            "mdp_clear_time": stat_record(mc), "sumo_clear_time": stat_record(sc),
             "mdp_clear_rate": float(np.isfinite(mc).mean()),
             "sumo_clear_rate": float(np.isfinite(sc).mean()),
             "mdp_collision_rate": float(mcol.mean()), "sumo_collision_rate": float(scol.mean()),
             "passing_time_diff_mean": float(np.nanmean(sp_ - mp_)),
         })
-    _atomic_write(out / "mdp_vs_sumo.csv", "\n".join(lines) + "\n")
+    write_atomic(out / "mdp_vs_sumo.csv", "\n".join(lines) + "\n")
     return table
 
 
-def _fmt(mci: Any) -> str:
-    if mci is None:
-        return "-"
-    m, h, n = (mci["mean"], mci["ci95"], mci["n"]) if isinstance(mci, dict) else mci
-    return format_mean_ci(m, h, 2, n=n)
+def _fmt(record: Any) -> str:
+    st = read_stat(record)
+    return "-" if st is None else format_mean_ci(st.mean, st.ci, 2, n=st.n)
 
 
 def _markdown(s: dict[str, Any]) -> str:
@@ -232,17 +228,17 @@ def _markdown(s: dict[str, Any]) -> str:
                      f"{_fmt(t['n_instructed'])} |")
     lines += ["", "## Reduction of EMV passing time against siren (all scenarios)", "",
               "| system | reduction [%] |", "|---|---|"]
-    for name, r in s["reduction_vs_siren"].items():
+    for name, r in s[REDUCTION_KEY].items():
         a = r["all"]
-        lines.append(f"| {name} | {format_mean_ci(a['reduction_pct'], a['ci95'], n=a['n'])} |")
+        lines.append(f"| {name} | {format_mean_ci(a['mean'], a['ci'], n=a['n'])} |")
     ref = s["reference_cell"]
     lines += ["", f"## Reference cell: v_b = {ref['cell']['v_b']} m/s, "
               f"{ref['cell']['spacing']} m/veh (the paper: {ref['cell']['paper_reduction_pct']}%"
               " for its RL system against siren)", "",
               "| system | EMV passing time [s] | reduction vs siren [%] |", "|---|---|---|"]
     for name, pt in ref["passing_time"].items():
-        red = ref["reduction_vs_siren"].get(name)
-        red_s = format_mean_ci(red["reduction_pct"], red["ci95"]) if red else "-"
+        red = ref[REDUCTION_KEY].get(name)
+        red_s = format_mean_ci(red["mean"], red["ci"]) if red else "-"
         lines.append(f"| {name} | {_fmt(pt)} | {red_s} |")
     if s.get("mdp_vs_sumo"):
         lines += ["", "## MDP (core) against SUMO on the same scenarios", "",

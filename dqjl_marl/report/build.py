@@ -16,7 +16,6 @@ interface (see :mod:`dqjl_marl.runs` for the run-folder contract).
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 from types import SimpleNamespace
 from typing import Any
@@ -24,13 +23,8 @@ from typing import Any
 from dqjl_marl import runs
 from dqjl_marl.config import read_yaml
 from dqjl_marl.core.metrics import format_mean_ci
-from dqjl_marl.report.report import (
-    Report,
-    manifest,
-    render_html,
-    render_markdown,
-    write_report,
-)
+from dqjl_marl.report.document import Report, write_documents
+from dqjl_marl.report.report import write_report
 
 #: The stages of a reproduce folder whose markers the report reads (in this order).
 REPRODUCE_STAGES = ("train", "evaluate", "sumo")
@@ -98,7 +92,7 @@ def _run_rows(out: Path) -> list[str]:
 
         def cell(key: str, d: int, pol=pol) -> str:
             st = pol.get(key) or {}
-            return format_mean_ci(st.get("mean"), st.get("ci95"), d)
+            return format_mean_ci(st.get("mean"), st.get("ci"), d)
 
         lines.append(
             f"| {r.relative_to(out).as_posix()} | {ident['algorithm']} | {ident['seed']} | "
@@ -129,19 +123,7 @@ def _variants_report(out: Path, docs_copy: str | Path | None) -> dict[str, Any]:
     b.append(("table", ("runs_table", _run_rows(out))))
     b.append(("p", "Each run folder follows the run-folder contract (config.yaml, metrics.csv, "
                    "checkpoints/, eval.json, summary.json); identities are read from config.yaml."))
-    return _write(rep, out, docs_copy)
-
-
-def _write(rep: Report, out: Path, docs_copy: str | Path | None) -> dict[str, Any]:
-    runs.write_atomic(out / "report.md", render_markdown(rep, out))
-    runs.write_atomic(out / "report.html", render_html(rep))
-    man = manifest(rep, out)
-    runs.write_atomic(out / "report.json", json.dumps(man, indent=2))
-    if docs_copy:
-        from dqjl_marl.report.report import copy_for_docs
-
-        man["docs_copy"] = copy_for_docs(rep, docs_copy)
-    return man
+    return write_documents(rep, out, docs_copy)
 
 
 def build_report(run_dir: str | Path, docs_copy: str | Path | None = None) -> dict[str, Any]:

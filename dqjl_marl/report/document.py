@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import base64
 import html
+import json
 import os
 import re
 from dataclasses import dataclass, field
@@ -139,10 +140,6 @@ def _small_png(src: Path, dst: Path, max_px: int = 900, colors: int = 64) -> Non
         write_atomic(dst, lambda tmp: im.save(tmp, optimize=True))
 
 
-def _atomic(path: Path, text: str) -> None:
-    write_atomic(path, text)
-
-
 def copy_for_docs(rep: Report, docs_copy: str | Path) -> str:
     """``report.md`` with downscaled, palette-quantized PNGs under ``img/`` (small enough to
     commit) in ``docs_copy``; returns that folder."""
@@ -157,5 +154,21 @@ def copy_for_docs(rep: Report, docs_copy: str | Path) -> str:
             elif kind == "img":
                 _small_png(val[1], dst / "img" / f"{val[0]}.png")
                 imap[val[1]] = f"img/{val[0]}.png"
-    _atomic(dst / "report.md", render_markdown(rep, dst, imap))
+    write_atomic(dst / "report.md", render_markdown(rep, dst, imap))
     return str(dst)
+
+
+def write_documents(rep: Report, out: str | Path,
+                    docs_copy: str | Path | None = None) -> dict[str, Any]:
+    """``report.md``, ``report.html`` and ``report.json`` (the manifest) of ``rep`` into
+    ``out``, and the small-PNG copy of ``report.md`` into ``docs_copy`` when given; returns
+    the manifest (every report of the package ends here)."""
+    out = Path(out)
+    write_atomic(out / "report.md", render_markdown(rep, out))
+    write_atomic(out / "report.html", render_html(rep))
+    man = manifest(rep, out)
+    write_atomic(out / "report.json", json.dumps(man, indent=2))
+    if docs_copy:
+        man["docs_copy"] = copy_for_docs(rep, docs_copy)
+    return man
+

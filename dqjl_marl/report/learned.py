@@ -10,19 +10,15 @@ strips (:func:`dqjl_marl.report.animation.episode_gif`), so ``dqjl report`` rebu
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 from typing import Any
 
 from dqjl_marl.core.metrics import format_mean_ci
 from dqjl_marl.report.animation import episode_gif
 from dqjl_marl.report.document import Report
+from dqjl_marl.runs import read_json
 
 RULES = ("siren", "none", "safe_sequential")
-
-
-def _load(path: Path) -> Any:
-    return json.loads(path.read_text()) if path.is_file() else None
 
 
 def _row(label: str, st: dict) -> str:
@@ -65,13 +61,13 @@ def learned_section(rep: Report, out: Path, markers: dict[str, Any]) -> None:
                    "reproduction follows in the next sections."))
     for model, g in learned.items():
         ldir = out / "eval" / "learned" / model
-        comp = _load(ldir / "compare_all" / "compare.json") or {}
+        comp = read_json(ldir / "compare_all" / "compare.json") or {}
         b.append(("p", f"**Model `{g.get('scenario', model)}`**"
                        + (f" (overrides {g['env_overrides']})" if g.get("env_overrides") else "")
                        + f": suite `{comp.get('suite')}`, {comp.get('n_common')} scenarios."))
         b.append(("table", (f"learned_{model}", model_table(comp))))
         gif = episode_gif(ldir / "episode", ldir / "episode.gif")
-        info = _load(ldir / "episode" / "episode.json")
+        info = read_json(ldir / "episode" / "episode.json")
         if gif is not None and info:
             b.append(("img", (f"episode_{model}", gif,
                               f"One episode on the `{model}` model: scenario {info['index']} of "
@@ -84,7 +80,7 @@ def learned_section(rep: Report, out: Path, markers: dict[str, Any]) -> None:
              "|---|---|---|---|---|---|---|"]
     for r in runs:
         r = out / "train" / "best" / Path(r).name  # the folder itself: it may have moved
-        s = _load(r / "summary.json") or {}
+        s = read_json(r / "summary.json") or {}
         cfg = _load_yaml(r / "config.yaml")
         lines.append(f"| {Path(r).name} | {cfg.get('scenario', '-')} | {cfg.get('seed', '-')} | "
                      f"{s.get('episodes', '-')} | {s.get('env_steps', '-')} | "

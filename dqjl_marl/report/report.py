@@ -12,23 +12,23 @@ A docs copy (``docs_copy``) writes ``report.md`` with downscaled, palette-quanti
 
 from __future__ import annotations
 
-import json
 import math
 import re
 from pathlib import Path
 from typing import Any
 
+from dqjl_marl import runs
 from dqjl_marl.core.metrics import format_mean_ci
 from dqjl_marl.report.document import (  # noqa: F401 (re-exported)
     Block,
     Report,
-    _atomic,
     _rel,
     _small_png,
     copy_for_docs,
     manifest,
     render_html,
     render_markdown,
+    write_documents,
 )
 from dqjl_marl.report.learned import learned_section
 from dqjl_marl.report.plots import mdp_vs_sumo_figure as _mdp_vs_sumo_figure
@@ -39,11 +39,20 @@ REF_SPACING, REF_VB = 12.5, 5.0
 
 # Helpers -------------------------------------------------------------------------------------
 def _load(path: Path) -> Any:
-    return json.loads(path.read_text()) if path.is_file() else None
+    """A result file in this version's keys (:func:`dqjl_marl.runs.upgrade_keys`: SUMO
+    summaries written before the records were unified read the same); None if missing."""
+    data = runs.read_json(path)
+    return None if data is None else runs.upgrade_keys(data)
 
 
 def _fmt(mean: float | None, ci: float | None = None, d: int = 1) -> str:
     return format_mean_ci(mean, ci, d)
+
+
+def _stat(record: Any, d: int = 1) -> str:
+    """A statistics record of any form (:func:`dqjl_marl.runs.read_stat`) as ``mean ± ci``."""
+    st = runs.read_stat(record)
+    return "-" if st is None else _fmt(st.mean, st.ci, d)
 
 
 def _table_lines(md: str) -> list[str]:
@@ -165,12 +174,11 @@ def _sumo(rep: Report, out: Path, markers, comp) -> dict[str, Any]:
         summaries[name] = s
         ref = s["reference_cell"]
         for sys_name, pt in ref["passing_time"].items():
-            red = ref["reduction_vs_siren"].get(sys_name)
+            red = ref[runs.REDUCTION_KEY].get(sys_name)
             paper = str(PAPER_REDUCTION_PCT) if sys_name.startswith("rl_") else "-"
             sumo_ref.append(
                 f"| {name} | {sys_name} | {_short(st['policy'])} | "
-                f"{_fmt(pt['mean'], pt['ci95'], 2) if pt else '-'} (n={pt['n'] if pt else 0}) |"
-                f" {_fmt(red['reduction_pct'], red['ci95']) if red else '-'} | {paper} |")
+                f"{_stat(pt, 2)} (n={pt['n'] if pt else 0}) | {_stat(red)} | {paper} |")
     if summaries:
         b.append(("table", ("reference_cell_sumo", sumo_ref)))
     b = rep.section("SUMO sensitivity study (the paper's sensitivity figure)")
@@ -192,12 +200,11 @@ def _sumo(rep: Report, out: Path, markers, comp) -> dict[str, Any]:
         lines = ["| system | EMV passing time [s] | clear time [s] | collision rate | "
                  "vehicles instructed | reduction vs siren [%] |", "|---|---|---|---|---|---|"]
         for sys_name, t in s["totals"].items():
-            red = s["reduction_vs_siren"].get(sys_name, {}).get("all")
+            red = s[runs.REDUCTION_KEY].get(sys_name, {}).get("all")
             lines.append(
-                f"| {sys_name} | {_fmt(*t['emv_passing_time'][:2], 2)} | "
-                f"{_fmt(*t['clear_time'][:2], 2)} | {t['collision_rate']:.3f} | "
-                f"{_fmt(*t['n_instructed'][:2], 2)} | "
-                f"{_fmt(red['reduction_pct'], red['ci95']) if red else '-'} |")
+                f"| {sys_name} | {_stat(t['emv_passing_time'], 2)} | "
+                f"{_stat(t['clear_time'], 2)} | {t['collision_rate']:.3f} | "
+                f"{_stat(t['n_instructed'], 2)} | {_stat(red)} |")
         b.append(("table", (f"sumo_totals_{name}", lines)))
     b = rep.section("MDP against SUMO on the same scenarios")
     for name, s in summaries.items():
@@ -209,8 +216,8 @@ def _sumo(rep: Report, out: Path, markers, comp) -> dict[str, Any]:
         for r in rows:
             lines.append(
                 f"| {name} | {r['mdp_policy']} | {r['sumo_system']} | {r['n']} | "
-                f"{_fmt(*r['mdp_emv_passing_time'][:2], 2)} | "
-                f"{_fmt(*r['sumo_emv_passing_time'][:2], 2)} | "
+                f"{_stat(r['mdp_emv_passing_time'], 2)} | "
+                f"{_stat(r['sumo_emv_passing_time'], 2)} | "
                 f"{r['mdp_collision_rate']:.3f}/{r['sumo_collision_rate']:.3f} |")
         b.append(("table", (f"mdp_vs_sumo_{name}", lines)))
         fig = Path(studies[name]["folder"]) / "mdp_vs_sumo.png"
@@ -260,9 +267,9 @@ def _differences(rep: Report, comp: dict, summaries: dict, prof) -> None:
     planner = next((k for k in pols if k.startswith("planner")), None)
     rl_ref = []
     for name, s in summaries.items():
-        r = s["reference_cell"]["reduction_vs_siren"].get("rl_replay")
-        if r and math.isfinite(r["reduction_pct"]):
-            rl_ref.append(f"{_fmt(r['reduction_pct'], r['ci95'])}% (study `{name}`, policy "
+        r = s["reference_cell"][runs.REDUCTION_KEY].get("rl_replay")
+        if r and math.isfinite(r["mean"]):
+            rl_ref.append(f"{_stat(r)}% (study `{name}`, policy "
                           f"`{_short(s['policy'])}`)")
     items = [
         "**Learning curves.** The paper's DDQN and Dueling curves settle near -250; on the "
@@ -358,13 +365,7 @@ def write_report(out: Path, prof, markers: dict[str, Any], timings: dict[str, fl
     summaries = _sumo(rep, out, markers, comp)
     _time_space(rep, out, ev)
     _differences(rep, comp, summaries, prof)
-    _atomic(out / "report.md", render_markdown(rep, out))
-    _atomic(out / "report.html", render_html(rep))
-    man = manifest(rep, out)
-    _atomic(out / "report.json", json.dumps(man, indent=2))
-    if docs_copy:
-        man["docs_copy"] = copy_for_docs(rep, docs_copy)
-    return man
+    return write_documents(rep, out, docs_copy)
 
 
 __all__ = ["PAPER_REDUCTION_PCT", "Report", "render_html", "render_markdown", "write_report"]

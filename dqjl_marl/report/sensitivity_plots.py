@@ -26,7 +26,7 @@ def plot_sensitivity(per_cell: dict[str, dict[str, Any]], path: Path) -> None:
                         key=lambda c: c["spacing"])
             x = [c["spacing"] for c in cs]
             y = np.array([c["mean"] for c in cs])
-            e = np.nan_to_num(np.array([c["ci95"] for c in cs]))
+            e = np.nan_to_num(np.array([c["ci"] for c in cs]))
             col = cmap(j / max(len(speeds) - 1, 1))
             ax.plot(x, y, "o-", ms=3, color=col, label=f"{vb:g} m/s")
             ax.fill_between(x, y - e, y + e, color=col, alpha=0.15)
@@ -47,14 +47,14 @@ def plot_heatmap(reductions: dict[str, dict[str, Any]], path: Path) -> None:
     vbs = sorted({c["v_b"] for c in cells})
     fig, axes = style.new_figure((4.6 * len(systems), 4.0), 100, 1, len(systems), squeeze=False)
     for ax, s in zip(axes[0], systems, strict=True):
-        lim = max([abs(c["reduction_pct"]) for c in reductions[s].values()
-                   if "spacing" in c and np.isfinite(c["reduction_pct"])] or [1.0])
+        lim = max([abs(c["mean"]) for c in reductions[s].values()
+                   if "spacing" in c and np.isfinite(c["mean"])] or [1.0])
         grid = np.full((len(vbs), len(sps)), np.nan)
         ci = np.full_like(grid, np.nan)
         for c in reductions[s].values():
             if "spacing" in c:
-                grid[vbs.index(c["v_b"]), sps.index(c["spacing"])] = c["reduction_pct"]
-                ci[vbs.index(c["v_b"]), sps.index(c["spacing"])] = c["ci95"]
+                grid[vbs.index(c["v_b"]), sps.index(c["spacing"])] = c["mean"]
+                ci[vbs.index(c["v_b"]), sps.index(c["spacing"])] = c["ci"]
         im = ax.imshow(grid, origin="lower", cmap="RdBu", vmin=-lim, vmax=lim, aspect="auto")
         for i in range(len(vbs)):
             for j in range(len(sps)):

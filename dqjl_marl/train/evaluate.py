@@ -1,4 +1,14 @@
-"""Final evaluation of a trained model on a fixed suite against ``siren`` and ``none``."""
+"""Final evaluation of a trained model on a fixed suite against ``siren`` and ``none``
+(``eval.json``).
+
+Its records are those of ``dqjl evaluate``'s ``summary.json``: ``{"mean", "ci", "n"}`` per
+metric (:func:`dqjl_marl.runs.stat_record`) and the paired EMV reduction against siren under
+:data:`dqjl_marl.runs.REDUCTION_KEY` (:func:`dqjl_marl.runs.reduction_record`). It rolls the
+first ``n`` scenarios out in one batch, in-process, on the run's own training model (which
+may carry ``env_overrides``), rather than through :func:`dqjl_marl.experiments.evaluate.evaluate`
+(sharded worker processes over a suite's preset, a layer above this one); ``dqjl evaluate RUN``
+gives the per-scenario rows. Files written before the records were unified (``ci95``,
+``emv_time_reduction_vs_siren_pct``) are read in this form by :func:`dqjl_marl.runs.read_eval`."""
 
 from __future__ import annotations
 
@@ -9,6 +19,7 @@ import numpy as np
 from dqjl_marl import core
 from dqjl_marl.core.params import Params
 from dqjl_marl.policies import make_policy, rollout
+from dqjl_marl.runs import REDUCTION_KEY, reduction_record, stat_record
 from dqjl_marl.suites import load_suite
 from dqjl_marl.train.qpolicy import QPolicy
 
@@ -18,11 +29,7 @@ EVAL_METRICS = ("return", "clear_time", "emv_passing_time", "collided")
 
 
 def summarize(metrics: dict[str, np.ndarray]) -> dict[str, dict[str, float]]:
-    out = {}
-    for key in EVAL_METRICS:
-        mean, ci, n = core.mean_ci(np.asarray(metrics[key], dtype=np.float64))
-        out[key] = {"mean": mean, "ci95": ci, "n": n}
-    return out
+    return {key: stat_record(np.asarray(metrics[key], dtype=np.float64)) for key in EVAL_METRICS}
 
 
 def evaluate_policies(
@@ -41,10 +48,8 @@ def evaluate_policies(
         result["policies"][pol.name] = summarize(m)
     if "siren" in per:
         for name, m in per.items():
-            red, ci, k = core.paired_reduction(per["siren"]["emv_passing_time"],
-                                               m["emv_passing_time"])
-            result["policies"][name]["emv_time_reduction_vs_siren_pct"] = {
-                "mean": red, "ci95": ci, "n": k}
+            result["policies"][name][REDUCTION_KEY] = reduction_record(
+                per["siren"]["emv_passing_time"], m["emv_passing_time"])
     return result
 
 
@@ -56,8 +61,8 @@ def evaluate_model(model: Any, params: Params, suite_name: str, n: int, name: st
     return out
 
 
-def _cell(d: dict[str, float], digits: int = 1) -> str:
-    return core.format_mean_ci(d["mean"], d["ci95"], digits, missing="n/a")
+def _cell(d: dict[str, float] | None, digits: int = 1) -> str:
+    return core.format_mean_ci(d["mean"], d["ci"], digits, missing="n/a") if d else "n/a"
 
 
 def format_table(result: dict[str, Any]) -> str:
@@ -71,10 +76,9 @@ def format_table(result: dict[str, Any]) -> str:
         "|---|---|---|---|---|---|",
     ]
     for name, s in result["policies"].items():
-        red = s.get("emv_time_reduction_vs_siren_pct")
         lines.append(
             f"| {name} | {_cell(s['return'])} | {_cell(s['clear_time'], 2)} | "
             f"{_cell(s['emv_passing_time'], 2)} | {_cell(s['collided'], 3)} | "
-            f"{_cell(red, 1) if red else 'n/a'} |"
+            f"{_cell(s.get(REDUCTION_KEY), 1)} |"
         )
     return "\n".join(lines)

@@ -235,3 +235,77 @@ def test_best_entries_optional_and_distinct(tmp_path):
     path.write_text(yaml.safe_dump(data))
     with pytest.raises(ConfigError, match="one run folder each"):
         rp.load_profile(path)
+
+
+def _old_records(obj, reduction: str):
+    """``obj`` as written before the records were unified: ``ci95`` for ``ci``; reductions
+    named ``reduction``, with ``reduction_pct`` for ``mean`` when ``reduction`` is the SUMO
+    summaries' ``reduction_vs_siren``; SUMO totals and MDP comparisons as ``[mean, ci, n]``."""
+    from dqjl_marl.runs import REDUCTION_KEY
+
+    def conv(o, in_red=False):
+        if isinstance(o, dict):
+            if set(o) >= {"mean", "ci", "n"} and not in_red:
+                return {("ci95" if k == "ci" else k): v for k, v in o.items()}
+            if set(o) >= {"mean", "ci", "n"}:
+                return {{"ci": "ci95", "mean": "reduction_pct"}.get(k, k): v
+                        for k, v in o.items()}
+            return {(reduction if k == REDUCTION_KEY else k):
+                    conv(v, in_red or (k == REDUCTION_KEY and reduction == "reduction_vs_siren"))
+                    for k, v in o.items()}
+        if isinstance(o, list):
+            return [conv(v, in_red) for v in o]
+        return o
+
+    out = conv(obj)
+    for t in out.get("totals", {}).values():
+        for k in ("emv_passing_time", "clear_time", "n_instructed"):
+            t[k] = [t[k]["mean"], t[k]["ci95"], t[k]["n"]]
+    for r in out.get("mdp_vs_sumo", []):
+        for k in [k for k in r if isinstance(r[k], dict)]:
+            r[k] = [r[k]["mean"], r[k]["ci95"], r[k]["n"]]
+    return out
+
+
+def test_dqjl_report_reads_result_files_of_the_old_formats(tiny_run: Path, tmp_path):
+    """A reproduce folder whose runs' eval.json and SUMO summaries were written before the
+    records were unified (``ci95``, ``emv_time_reduction_vs_siren_pct``, ``reduction_pct``,
+    ``reduction_vs_siren``, list totals) gives the same report as this version's files."""
+    import shutil
+
+    old = tmp_path / "old"
+    shutil.copytree(tiny_run, old)
+    converted = 0
+    for path in old.rglob("eval.json"):
+        data = json.loads(path.read_text())
+        path.write_text(json.dumps(_old_records(data, "emv_time_reduction_vs_siren_pct")))
+        converted += 1
+    for path in (old / "sumo").glob("*/summary.json"):
+        data = json.loads(path.read_text())
+        path.write_text(json.dumps(_old_records(data, "reduction_vs_siren")))
+        converted += 1
+    assert converted == 7  # 5 trained runs with a final evaluation, 2 SUMO studies
+    assert "ci95" in (old / "sumo" / "learned" / "summary.json").read_text()
+    runner = CliRunner()
+    for folder in (old, old / "train" / "central", tiny_run, tiny_run / "train" / "central"):
+        res = runner.invoke(app, ["report", str(folder)])
+        assert res.exit_code == 0, res.output + repr(res.exception)
+
+    def tables(folder: Path) -> list[str]:
+        return [ln for ln in (folder / "report.md").read_text().splitlines()
+                if ln.startswith("|")]
+
+    for sub in (".", "train/central"):
+        assert tables(old / sub) == tables(tiny_run / sub), sub
+        assert json.loads((old / sub / "report.json").read_text())["tables"] == json.loads(
+            (tiny_run / sub / "report.json").read_text())["tables"]
+    sumo = "\n".join(tables(old))
+    assert "| learned | rl_replay |" in sumo and " ± " in sumo
+    # The variants table of the old files is the same too.
+    from dqjl_marl.experiments.variants import summarize_comparison
+
+    before = (old / "train" / "central" / "table.md").read_text()
+    prof = rp.load_profile("tiny")
+    summarize_comparison(old / "train" / "central", prof.centralized.recipe,
+                         list(prof.centralized.variants), list(prof.centralized.seeds))
+    assert (old / "train" / "central" / "table.md").read_text() == before
