@@ -17,10 +17,7 @@ MAX_MODULE_LINES = 500
 MAX_FUNCTION_LINES = 80
 
 #: Long modules whose split is another piece of work in progress.
-PENDING_MODULES = {
-    "dqjl_marl/experiments/evaluate.py": "517 lines; its resumable-folder locking is being "
-                                         "reworked (issue 14)",
-}
+PENDING_MODULES: dict[str, str] = {}
 
 #: ``module:function`` over the limit, and why it stays whole.
 LONG_FUNCTIONS = {
@@ -37,7 +34,6 @@ LONG_FUNCTIONS = {
     "dqjl_marl/envs/parallel.py:step": "PettingZoo's step contract, one branch per case",
     "dqjl_marl/envs/render.py:time_space_diagram": "one figure and its documented options",
     "dqjl_marl/envs/torchrl_marl.py:__init__": "TorchRL's specs of the batched multi-agent env",
-    "dqjl_marl/experiments/evaluate.py:evaluate": "issue 14 reworks its resumable folder",
     "dqjl_marl/experiments/reproduce.py:run_reproduce":
         "the stage loop and its resume rules in one place",
     "dqjl_marl/experiments/sensitivity.py:run_study": "argument checks, resume and dispatch",

@@ -14,20 +14,20 @@ from pathlib import Path
 from typing import Any
 
 from dqjl_marl.config import ConfigError
-from dqjl_marl.experiments.evaluate import (
+from dqjl_marl.experiments.eval_store import read_episodes
+from dqjl_marl.experiments.eval_summary import (
     OVERALL_CELL,
     TABLE_HEADER,
     TABLE_SEPARATOR,
-    _atomic_write,
     _stats,
     cell_rows_csv,
-    read_episodes,
     table_row,
 )
+from dqjl_marl.runs import write_atomic
 from dqjl_marl.suites import load_suite
 
 
-def load_run(path: str | Path) -> dict[str, Any]:
+def load_evaluation(path: str | Path) -> dict[str, Any]:
     """``meta``, ``rows`` (by index) and ``summary`` of an evaluation folder."""
     path = Path(path)
     meta_p = path / "meta.json"
@@ -49,7 +49,7 @@ def compare(
     """Write ``compare.md``, ``compare.csv``, ``cells.csv`` and the figures into ``out``."""
     if len(run_dirs) < 1:
         raise ConfigError("compare needs at least one evaluation folder (--runs DIR ...)")
-    runs = [load_run(p) for p in run_dirs]
+    runs = [load_evaluation(p) for p in run_dirs]
     keys = {
         (r["meta"]["suite"], r["meta"]["preset"], json.dumps(r["meta"].get("overrides")))
         for r in runs
@@ -109,10 +109,10 @@ def compare(
         TABLE_SEPARATOR,
     ]
     lines += [table_row(lab, result["policies"][lab]["overall"]) for lab in labels]
-    _atomic_write(out / "compare.md", "\n".join(lines) + "\n")
-    _atomic_write(out / "compare.csv", _table_csv(result, labels, overall=True))
-    _atomic_write(out / "cells.csv", _table_csv(result, labels, overall=False))
-    _atomic_write(out / "compare.json", json.dumps(result, indent=2, default=float))
+    write_atomic(out / "compare.md", "\n".join(lines) + "\n", fsync=True)
+    write_atomic(out / "compare.csv", _table_csv(result, labels, overall=True), fsync=True)
+    write_atomic(out / "cells.csv", _table_csv(result, labels, overall=False), fsync=True)
+    write_atomic(out / "compare.json", json.dumps(result, indent=2, default=float), fsync=True)
     if figures:
         _figures(result, labels, runs, common, suite, out, time_space_index)
     return result
@@ -179,4 +179,4 @@ def overall_table(result: dict[str, Any]) -> str:
     return "\n".join(lines)
 
 
-__all__ = ["compare", "load_run", "overall_table", "time_space_runs"]
+__all__ = ["compare", "load_evaluation", "overall_table", "time_space_runs"]

@@ -22,38 +22,45 @@ do not depend on the number of workers or on resuming.
 
 from __future__ import annotations
 
-import csv
 import hashlib
-import io
 import json
-import math
 import os
-from collections.abc import Callable, Iterable
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-import numpy as np
-
 from dqjl_marl.config import ConfigError
-from dqjl_marl.core import METRICS, make_params, mean_ci, paired_reduction
-from dqjl_marl.core.metrics import format_mean_ci
+from dqjl_marl.core import METRICS, make_params
+from dqjl_marl.experiments.eval_store import (  # noqa: F401 (re-exported)
+    BOOL_METRICS,
+    COLUMNS,
+    ID_COLUMNS,
+    _format,
+    _parse,
+    _rows_text,
+    append_rows,
+    open_episodes,
+    read_episodes,
+)
+from dqjl_marl.experiments.eval_summary import (  # noqa: F401 (re-exported)
+    OVERALL_CELL,
+    SUMMARY_METRICS,
+    TABLE_HEADER,
+    TABLE_SEPARATOR,
+    _fmt,
+    _stats,
+    cell_rows_csv,
+    cells_csv,
+    passes_pct,
+    summarize,
+    table_row,
+    write_summary,
+)
 from dqjl_marl.experiments.executor import Executor, ProcessExecutor, make_executor
 from dqjl_marl.folder_lock import lock_folder
-from dqjl_marl.runs import write_atomic
+from dqjl_marl.runs import safe_name, write_atomic
 from dqjl_marl.suites import Suite, load_suite
-
-ID_COLUMNS = ("index", "cell", "seed", "cell_n", "cell_spacing", "cell_v_b", "policy")
-COLUMNS = (*ID_COLUMNS, *METRICS)
-SUMMARY_METRICS = (
-    "emv_passing_time",
-    "clear_time",
-    "collided",
-    "vehicle_delay",
-    "return",
-    "n_instructed",
-)
-BOOL_METRICS = ("collided", "terminated", "truncated")
 
 
 # Policies from specs ------------------------------------------------------------------------
@@ -144,73 +151,6 @@ def run_shard(
     return rows
 
 
-# Files --------------------------------------------------------------------------------------
-def _atomic_write(path: Path, text: str) -> None:
-    write_atomic(path, text, fsync=True, mkdir=False)
-
-
-def _format(v: Any) -> str:
-    if v is None:
-        return ""
-    if isinstance(v, bool | np.bool_):
-        return str(int(v))
-    if isinstance(v, float) and math.isnan(v):
-        return "nan"
-    if isinstance(v, float):
-        return repr(v)
-    return str(v)
-
-
-def _rows_text(rows: list[dict[str, Any]], header: bool) -> str:
-    buf = io.StringIO()
-    w = csv.writer(buf, lineterminator="\n")
-    if header:
-        w.writerow(COLUMNS)
-    for r in rows:
-        w.writerow([_format(r[c]) for c in COLUMNS])
-    return buf.getvalue()
-
-
-def read_episodes(path: str | Path) -> list[dict[str, Any]]:
-    """The rows of an ``episodes.csv`` (numbers parsed; a torn or malformed line is dropped)."""
-    path = Path(path)
-    if not path.is_file():
-        return []
-    text = path.read_text(encoding="utf-8")
-    lines = text.split("\n")
-    if lines and lines[-1] != "":
-        lines = lines[:-1]  # torn last line: no newline after it
-    rows = []
-    reader = csv.reader(lines)
-    header = next(reader, None)
-    if header is None:
-        return []
-    if tuple(header) != COLUMNS:
-        raise ConfigError(
-            f"{path}: columns {header} differ from this version's {list(COLUMNS)}; use a new --out"
-        )
-    for rec in reader:
-        if len(rec) != len(COLUMNS):
-            continue
-        try:
-            rows.append({c: _parse(c, v) for c, v in zip(COLUMNS, rec, strict=True)})
-        except ValueError:
-            continue
-    return rows
-
-
-def _parse(col: str, v: str) -> Any:
-    if col == "policy":
-        return v
-    if v == "":
-        return None
-    if col in BOOL_METRICS:
-        return bool(int(v))
-    if col in ("index", "cell", "seed", "cell_n", "n_instructed", "length", "n_vehicles"):
-        return int(v)
-    return float(v)
-
-
 @dataclass
 class EvalResult:
     out: Path
@@ -242,6 +182,36 @@ def _meta(
         "seed": seed,
         "overrides": normalize_overrides(overrides),
     }
+
+
+def _open_meta(out: Path, spec: str, meta: dict[str, Any]) -> dict[str, Any]:
+    """``meta`` (with the checkpoint's fingerprint for a trained run) written to a new folder's
+    ``meta.json``, or checked against an existing one: a resume must evaluate the same model
+    with the same settings (a ConfigError names what changed)."""
+    fingerprint = checkpoint_fingerprint(spec)
+    if fingerprint is not None:
+        meta["policy_checkpoint_sha256"] = fingerprint
+    meta_path = out / "meta.json"
+    if not meta_path.is_file():
+        write_atomic(meta_path, json.dumps(meta, indent=2), fsync=True)
+        return meta
+    old = json.loads(meta_path.read_text())
+    if fingerprint is not None and old.get("policy_checkpoint_sha256") not in (None, fingerprint):
+        raise ConfigError(
+            f"the policy's checkpoint {checkpoint_path(spec)} changed since the evaluation in"
+            f" {out} started (sha256 {old['policy_checkpoint_sha256'][:12]}... then,"
+            f" {fingerprint[:12]}... now); resuming would mix two models in one table: use"
+            " another --out or delete it"
+        )
+    # (an evaluation written before fingerprints has none: not compared)
+    old.setdefault("policy_checkpoint_sha256", meta.get("policy_checkpoint_sha256"))
+    diff = {k: (old.get(k), v) for k, v in meta.items() if old.get(k) != v and k != "suite_ref"}
+    if diff:
+        raise ConfigError(
+            f"{out} holds an evaluation with other settings {diff} (old, new); use another"
+            " --out or delete it"
+        )
+    return meta
 
 
 def evaluate(
@@ -292,84 +262,51 @@ def evaluate(
     if workers < 1:
         raise ConfigError(f"workers = {workers} is invalid; valid: >= 1")
     label = policy_label(spec, shield)
-    safe_label = "".join(ch if ch.isalnum() or ch in "-_.+=" else "_" for ch in label)
+    safe_label = safe_name(label)
     if overrides:  # a separate default folder per setting (e.g. siren__rho=0.5)
-        tag = ",".join(f"{k}={v}" for k, v in overrides.items())
-        safe_label += "__" + "".join(ch if ch.isalnum() or ch in "-_.+=" else "_" for ch in tag)
+        safe_label += "__" + safe_name(",".join(f"{k}={v}" for k, v in overrides.items()))
     out = Path(out) if out else Path("runs") / "eval" / suite.name / safe_label
     # One writer per folder (a second `dqjl evaluate --out` on it stops here); held until
     # this function returns.
     lock = lock_folder(out, "evaluation folder")
-    meta = _meta(suite, str(suite_ref), spec, shield, preset, shard_size, seed, overrides)
-    fingerprint = checkpoint_fingerprint(spec)
-    if fingerprint is not None:
-        meta["policy_checkpoint_sha256"] = fingerprint
-    meta_path = out / "meta.json"
-    if meta_path.is_file():
-        old = json.loads(meta_path.read_text())
-        if fingerprint is not None and old.get("policy_checkpoint_sha256") not in (
-            None, fingerprint
-        ):
-            raise ConfigError(
-                f"the policy's checkpoint {checkpoint_path(spec)} changed since the evaluation in"
-                f" {out} started (sha256 {old['policy_checkpoint_sha256'][:12]}... then,"
-                f" {fingerprint[:12]}... now); resuming would mix two models in one table: use"
-                " another --out or delete it"
-            )
-        # (an evaluation written before fingerprints has none: not compared)
-        old.setdefault("policy_checkpoint_sha256", meta.get("policy_checkpoint_sha256"))
-        diff = {k: (old.get(k), v) for k, v in meta.items() if old.get(k) != v and k != "suite_ref"}
-        if diff:
-            raise ConfigError(
-                f"{out} holds an evaluation with other settings {diff} (old, new); use another"
-                " --out or delete it"
-            )
-    else:
-        _atomic_write(meta_path, json.dumps(meta, indent=2))
-
+    meta = _open_meta(out, spec, _meta(suite, str(suite_ref), spec, shield, preset, shard_size,
+                                       seed, overrides))
     ep_path = out / "episodes.csv"
-    done_rows = read_episodes(ep_path)
-    # Rewrite the file if it had a torn line or duplicates (atomic), so appends stay clean.
-    by_index = {r["index"]: r for r in done_rows}
-    if ep_path.is_file() and (
-        len(by_index) != len(done_rows)
-        or not ep_path.read_bytes().endswith(b"\n")
-        or not done_rows
-    ):
-        clean = sorted(by_index.values(), key=lambda r: r["index"])
-        _atomic_write(ep_path, _rows_text(clean, True))
-    if not ep_path.is_file():
-        _atomic_write(ep_path, _rows_text([], True))
+    by_index = open_episodes(ep_path)
 
     wanted = list(range(len(suite))) if indices is None else sorted(set(int(i) for i in indices))
-    shards: list[list[int]] = []
-    for start in range(0, len(suite), shard_size):
-        sh = [i for i in wanted if start <= i < start + shard_size]
-        if sh and not all(i in by_index for i in sh):
-            shards.append(sh)
+    shards = [sh for start in range(0, len(suite), shard_size)
+              if (sh := [i for i in wanted if start <= i < start + shard_size])
+              and not all(i in by_index for i in sh)]
+    args = [(str(suite_ref), preset, spec, shield, sh, seed + sh[0], overrides) for sh in shards]
+    _run_shards(args, ep_path, by_index, shard_runner, executor, workers,
+                f"{label} on {suite.name}" if progress else None)
+    rows = sorted((by_index[i] for i in wanted if i in by_index), key=lambda r: r["index"])
+    base = _baseline(suite, suite_ref, preset, rows, baseline, label, overrides)
+    summary = summarize(rows, suite, base, meta)
+    write_summary(out, summary)
+    lock.release()
+    return EvalResult(out, rows, summary, len(args))
 
-    def append(rows: list[dict[str, Any]]) -> None:
-        with open(ep_path, "a", encoding="utf-8") as fh:
-            fh.write(_rows_text(rows, False))
-            fh.flush()
-            os.fsync(fh.fileno())
-        for r in rows:
-            by_index[r["index"]] = r
 
+def _run_shards(args: list[tuple], ep_path: Path, by_index: dict[int, dict[str, Any]],
+                shard_runner: Callable[..., list[dict[str, Any]]] | None,
+                executor: Executor | str | None, workers: int, desc: str | None) -> None:
+    """Run the shards ``args`` (:func:`run_shard`'s arguments) and append each one's rows to
+    ``episodes.csv`` (and ``by_index``) as it finishes; a tqdm bar titled ``desc`` if given."""
     bar = None
-    if progress and shards:
+    if desc is not None and args:
         from tqdm.auto import tqdm
 
-        bar = tqdm(total=sum(len(s) for s in shards), desc=f"{label} on {suite.name}", unit="ep")
-    runner = shard_runner or run_shard
-    args = [(str(suite_ref), preset, spec, shield, sh, seed + sh[0], overrides) for sh in shards]
+        bar = tqdm(total=sum(len(a[4]) for a in args), desc=desc, unit="ep")
     if shard_runner is not None:
         ex: Executor = ProcessExecutor(1)  # in-process: the test hook is not picklable
     else:
         ex = make_executor(executor, workers=workers)
     try:
-        for j, res in ex.map(runner, args):
-            append(res)
+        for j, res in ex.map(shard_runner or run_shard, args):
+            append_rows(ep_path, res)
+            by_index.update((r["index"], r) for r in res)
             if bar is not None:
                 bar.update(len(args[j][4]))
     finally:
@@ -377,13 +314,6 @@ def evaluate(
             bar.close()
         if not isinstance(executor, Executor):
             ex.close()  # an executor made here (a caller's own is left open)
-
-    rows = sorted((by_index[i] for i in wanted if i in by_index), key=lambda r: r["index"])
-    base = _baseline(suite, suite_ref, preset, rows, baseline, label, overrides)
-    summary = summarize(rows, suite, base, meta)
-    write_summary(out, summary)
-    lock.release()
-    return EvalResult(out, rows, summary, len(shards))
 
 
 def _baseline(
@@ -413,114 +343,3 @@ def _baseline(
 
 
 # Summaries ----------------------------------------------------------------------------------
-def _stats(rows: list[dict[str, Any]], base: dict[int, float] | None) -> dict[str, Any]:
-    out: dict[str, Any] = {"n": len(rows)}
-    for m in SUMMARY_METRICS:
-        vals = np.array([np.nan if r[m] is None else float(r[m]) for r in rows])
-        mean, ci, n = mean_ci(vals)
-        out[m] = {"mean": mean, "ci": ci, "n": n}
-    if base is not None:
-        pairs = [(base.get(r["index"]), r["emv_passing_time"]) for r in rows]
-        pairs = [(b, c) for b, c in pairs if b is not None]
-        b = np.array([p[0] for p in pairs], dtype=float)
-        c = np.array([p[1] for p in pairs], dtype=float)
-        red, ci, n = paired_reduction(b, c)
-        out["emv_reduction_vs_siren"] = {"mean": red, "ci": ci, "n": n}
-    return out
-
-
-def summarize(rows, suite: Suite, base, meta) -> dict[str, Any]:
-    """Overall and per-cell statistics of evaluated rows."""
-    cells = suite.cells()
-    per_cell = []
-    for c, cell in enumerate(cells):
-        sub = [r for r in rows if r["cell"] == c]
-        if sub:
-            per_cell.append({
-                "cell": c, "n_vehicles": cell["n"], "spacing": cell["spacing"],
-                "v_b": cell["v_b"], **_stats(sub, base),
-            })
-    return {"meta": meta, "overall": _stats(rows, base), "cells": per_cell}
-
-
-def _fmt(s: dict[str, float], digits: int = 2, scale: float = 1.0) -> str:
-    return format_mean_ci(s["mean"], s["ci"], digits, scale)
-
-
-TABLE_HEADER = (
-    "| policy | n | EMV passing time [s] | EMV passes [%] | reduction vs siren [%] |"
-    " clear time [s] | collision rate [%] | vehicle delay [s] | return |"
-)
-TABLE_SEPARATOR = "|" + "---|" * 9
-
-
-def passes_pct(st: dict[str, Any]) -> str:
-    """Share of the episodes in which the EMV gets through. The passing time is NaN where it
-    never does (a stopped lane-0 vehicle that finds no gap blocks it for good: docs/model.md
-    §15), and its mean covers the other episodes only, so a table shows both."""
-    n = st["n"]
-    return f"{100.0 * st['emv_passing_time']['n'] / n:.1f}" if n else "-"
-
-
-def table_row(label: str, st: dict[str, Any]) -> str:
-    red = st.get("emv_reduction_vs_siren")
-    return (
-        f"| {label} | {st['n']} | {_fmt(st['emv_passing_time'])} | {passes_pct(st)} | "
-        f"{_fmt(red, 1) if red else '-'} | {_fmt(st['clear_time'])} | "
-        f"{_fmt(st['collided'], 1, 100.0)} | {_fmt(st['vehicle_delay'])} | "
-        f"{_fmt(st['return'], 0)} |"
-    )
-
-
-def write_summary(out: Path, summary: dict[str, Any]) -> None:
-    meta = summary["meta"]
-    _atomic_write(out / "summary.json", json.dumps(summary, indent=2, default=float))
-    lines = [
-        f"# {meta['policy']} on {meta['suite']} ({meta['preset']}"
-        + "".join(f", {k}={v}" for k, v in (meta.get("overrides") or {}).items()) + ")",
-        "",
-        "Means with 95% confidence half-widths over scenarios.",
-        "",
-        TABLE_HEADER,
-        TABLE_SEPARATOR,
-        table_row("overall", summary["overall"]),
-        "",
-        "## Per cell",
-        "",
-        TABLE_HEADER.replace("| policy |", "| cell (spacing m/veh, v_b m/s) |"),
-        TABLE_SEPARATOR,
-    ]
-    for c in summary["cells"]:
-        name = f"{c['cell']} ({c['spacing']}, {c['v_b']})" if c["v_b"] is not None else "all"
-        lines.append(table_row(name, c))
-    _atomic_write(out / "summary.md", "\n".join(lines) + "\n")
-    _atomic_write(out / "cells.csv", cells_csv(summary))
-
-
-OVERALL_CELL = {"cell": "overall", "n_vehicles": None, "spacing": None, "v_b": None}
-
-
-def cell_rows_csv(groups: Iterable[tuple[str, Iterable[dict[str, Any]]]]) -> str:
-    """CSV of per-cell statistics: one row per ``(policy label, cell entry)`` in ``groups``,
-    with the mean and CI of every summary metric (shared by evaluate and compare)."""
-    buf = io.StringIO()
-    w = csv.writer(buf, lineterminator="\n")
-    keys = [*SUMMARY_METRICS, "emv_reduction_vs_siren"]
-    head = ["policy", "cell", "n_vehicles", "spacing", "v_b", "n"]
-    for k in keys:
-        head += [f"{k}_mean", f"{k}_ci"]
-    w.writerow(head)
-    for lab, entries in groups:
-        for c in entries:
-            rec = [lab, c["cell"], c["n_vehicles"], c["spacing"], c["v_b"], c["n"]]
-            for k in keys:
-                s = c.get(k)
-                rec += [s["mean"], s["ci"]] if s else ["", ""]
-            w.writerow([_format(v) for v in rec])
-    return buf.getvalue()
-
-
-def cells_csv(summary: dict[str, Any], label: str | None = None) -> str:
-    lab = label or summary["meta"]["policy"]
-    return cell_rows_csv([(lab, [*summary["cells"], {**OVERALL_CELL, **summary["overall"]}])])
-
