@@ -4,13 +4,12 @@ from __future__ import annotations
 
 import csv
 import json
-import signal
 from pathlib import Path
 
 import numpy as np
 import pytest
 import torch
-from train_helpers import metric_rows, train_cli
+from train_helpers import check_ctrl_c_resume, metric_rows, train_cli
 
 from dqjl_marl import core
 from dqjl_marl.train import marl
@@ -191,27 +190,8 @@ def test_resume_after_ctrl_c_gives_identical_metrics(tmp_path, monkeypatch, lear
     assert res.exit_code == 0, res.output
 
     name = "_value_episode" if learner == "iql" else "_ppo_batch"
-    trainer = marl.TRAINERS[learner]
-    orig = getattr(trainer, name)
-
-    def interrupting(self):
-        orig(self)
-        if self.episodes_done >= 4 and not getattr(self, "_sent", False):
-            self._sent = True
-            signal.raise_signal(signal.SIGINT)
-
-    monkeypatch.setattr(trainer, name, interrupting)
     part = tmp_path / "part"
-    res = train_cli([*args, "--run-dir", str(part)])
-    assert res.exit_code == 130 and "interrupted" in res.output
-    assert not (part / "summary.json").exists()
-    monkeypatch.setattr(trainer, name, orig)
-    res = train_cli(["--resume", str(part)])
-    assert res.exit_code == 0, res.output
-    assert metric_rows(part) == metric_rows(full)
-    ef = json.loads((full / "eval.json").read_text())
-    ep = json.loads((part / "eval.json").read_text())
-    assert ef["policies"][ef["model"]] == ep["policies"][ep["model"]]
+    check_ctrl_c_resume(monkeypatch, marl.TRAINERS[learner], name, 4, args, full, part)
     res = train_cli(["--resume", str(part), "lr=0.1"])
     assert res.exit_code == 2 and "cannot change on resume" in res.output
 

@@ -4,11 +4,10 @@ from __future__ import annotations
 
 import hashlib
 import json
-import signal
 from pathlib import Path
 
 import pytest
-from train_helpers import TINY, metric_rows, train_cli
+from train_helpers import TINY, check_ctrl_c_resume, metric_rows, train_cli
 
 from dqjl_marl.train.variants import VARIANTS
 
@@ -61,27 +60,8 @@ def test_resume_after_ctrl_c_gives_identical_metrics(tmp_path, monkeypatch):
 
     from dqjl_marl.train import central_dqn
 
-    orig = central_dqn.CentralDQNTrainer._collect_and_update
-
-    def interrupting(self):
-        orig(self)
-        if self.episodes_done >= 6 and not getattr(self, "_sent", False):
-            self._sent = True
-            signal.raise_signal(signal.SIGINT)  # Ctrl-C in the middle of training
-
-    monkeypatch.setattr(central_dqn.CentralDQNTrainer, "_collect_and_update", interrupting)
-    part = tmp_path / "part"
-    res = train_cli([*args, "--run-dir", str(part)])
-    assert res.exit_code == 130, res.output
-    assert "interrupted" in res.output
-    assert not (part / "summary.json").exists()
-    monkeypatch.setattr(central_dqn.CentralDQNTrainer, "_collect_and_update", orig)
-    res = train_cli(["--resume", str(part)])
-    assert res.exit_code == 0, res.output
-    assert metric_rows(part) == metric_rows(full)
-    ef = json.loads((full / "eval.json").read_text())
-    ep = json.loads((part / "eval.json").read_text())
-    assert ef["policies"][ef["model"]] == ep["policies"][ep["model"]]
+    check_ctrl_c_resume(monkeypatch, central_dqn.CentralDQNTrainer, "_collect_and_update", 6,
+                        args, full, tmp_path / "part")
 
 
 def test_resume_with_larger_budget_equals_longer_run(tmp_path):
