@@ -30,6 +30,7 @@ from pathlib import Path
 import numpy as np
 
 from dqjl_marl import core
+from dqjl_marl.runs import run_identity
 
 KEYS = ("return", "collided", "emv_passing_time")
 MODELS = ("paper", "realistic")
@@ -119,7 +120,7 @@ def curves(runs: Path, out: Path) -> None:
                 x, y = ep[xkey], ep["return"]
                 k = min(100, len(y))
                 run_mean = np.convolve(y, np.ones(k) / k, mode="valid")
-                ax.plot(x[k - 1:], run_mean, lw=1.2, label=d.name.split("__")[-1])
+                ax.plot(x[k - 1:], run_mean, lw=1.2, label=f"s{run_identity(d)['seed']}")
             for (name, v), style in zip(levels.items(), (":", "--", "-.", "-"), strict=True):
                 ax.axhline(v, color="grey", ls=style, lw=1, label=f"{name} ({v:.0f})")
             ax.set_xlabel("env steps" if xkey == "env_step" else "wall time [s]")

@@ -103,16 +103,16 @@ def _t975(df: int) -> float:
 class MeanCI(NamedTuple):
     """The one statistics record: mean, 95% CI half-width (NaN if undefined) and count.
 
-    A tuple, so ``mean, ci, n = mean_ci(x)`` works; :meth:`as_dict` gives the JSON form the
-    result files use (``ci_key``: ``ci95`` in run and SUMO files, ``ci`` in evaluation
-    summaries, kept so that files already on disk stay readable).
+    A tuple, so ``mean, ci, n = mean_ci(x)`` works; :meth:`as_dict` gives the JSON form every
+    result file uses, ``{mean, ci, n}`` (files written before one format existed had ``ci95``
+    in run and SUMO files; :func:`dqjl_marl.runs.read_stat` reads both).
     """
 
     mean: float
     ci: float
     n: int
 
-    def as_dict(self, ci_key: str = "ci95") -> dict[str, float | int]:
+    def as_dict(self, ci_key: str = "ci") -> dict[str, float | int]:
         return {"mean": self.mean, ci_key: self.ci, "n": self.n}
 
 
