@@ -221,12 +221,7 @@ def load_model(run_dir: str | Path, checkpoint: str = "best"):
     params = scenario_params(cfg.scenario, cfg.env_overrides)
     torch.set_num_threads(cfg.threads)
     model = get_variant(cfg.variant).network(params, cfg.hidden)
-    try:
-        model.load_state_dict(data["model"])
-    except (KeyError, RuntimeError) as exc:
-        raise ckpt.CheckpointError(f"{path}: model does not match the run's config ({exc})") \
-            from None
-    return model.eval(), cfg, params
+    return ckpt.load_weights(model, data, path), cfg, params
 
 
 def load_policy(run_dir: str | Path, checkpoint: str = "best"):

@@ -69,6 +69,17 @@ def load(path: Path, fmt: str = FORMAT) -> dict[str, Any]:
     return data
 
 
+def load_weights(model: Any, data: dict[str, Any], path: Path) -> Any:
+    """Load a checkpoint's ``model`` weights into ``model`` (every trainer's ``load_model``);
+    returns it in eval mode. A mismatch is a :class:`CheckpointError` naming the file."""
+    try:
+        model.load_state_dict(data["model"])
+    except (KeyError, RuntimeError) as exc:
+        raise CheckpointError(f"{path}: model does not match the run's config ({exc})") \
+            from None
+    return model.eval()
+
+
 def _unreadable(path: Path, exc: Exception) -> str:
     return (f"checkpoint {path} is corrupted or unreadable ({type(exc).__name__}: {exc}); "
             "the run's other files were left as they were")

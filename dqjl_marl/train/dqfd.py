@@ -431,12 +431,7 @@ def load_model(run_dir: Path, checkpoint: str = "best"):
     data = ckpt.load(path, DQfDTrainer.CHECKPOINT_FORMAT)
     torch.set_num_threads(cfg.threads)
     model = make_network(cfg, params)
-    try:
-        model.load_state_dict(data["model"])
-    except (KeyError, RuntimeError) as exc:
-        raise ckpt.CheckpointError(f"{path}: model does not match the run's config ({exc})") \
-            from None
-    return model.eval(), cfg, params
+    return ckpt.load_weights(model, data, path), cfg, params
 
 
 def train(cfg: DQfDConfig, run_dir: Path | None = None) -> dict[str, Any]:

@@ -46,7 +46,6 @@ import torch
 from torch import nn
 
 from dqjl_marl import core
-from dqjl_marl.config import field_checker
 from dqjl_marl.core.state import State
 from dqjl_marl.runs import read_run_config, scenario_params
 from dqjl_marl.train import checkpoint as ckpt
@@ -54,7 +53,7 @@ from dqjl_marl.train.base import Trainer, state_to_dict
 from dqjl_marl.train.central_dqn import greedy_actions
 from dqjl_marl.train.dqfd import demonstrator_actions, exploratory_actions, linear
 from dqjl_marl.train.dqfd_learner import make_network
-from dqjl_marl.train.fields import check_env_overrides
+from dqjl_marl.train.fields import check_run_fields
 from dqjl_marl.train.updaters import masked_values
 
 ALGORITHM = "pqn"
@@ -108,23 +107,17 @@ class PQNConfig:
         return ALGORITHM
 
     def __post_init__(self) -> None:
-        need = field_checker(self)
-        need(self.seed >= 0, "seed", "an integer >= 0")
-        check_env_overrides(self.env_overrides)
-        need(self.episodes >= 1, "episodes", ">= 1")
+        # seed, env_overrides, episodes, gamma, lr, hidden, grad_clip, eval_episodes,
+        # checkpoint_every, best_window, threads, out_dir: the checks every recipe shares
+        need = check_run_fields(self)
         need(self.num_envs >= 1, "num_envs", ">= 1")
         need(self.rollout_steps >= 1, "rollout_steps", ">= 1")
         need(self.embed_dim >= 4, "embed_dim", ">= 4")
-        need(len(self.hidden) >= 1 and min(self.hidden) >= 1, "hidden", "non-empty, sizes >= 1")
-        need(0.0 <= self.gamma <= 1.0, "gamma", "in [0, 1]")
         need(0.0 <= self.lam <= 1.0, "lam", "in [0, 1]")
         need(0.0 < self.reward_scale < math.inf, "reward_scale", "> 0 and finite")
-        need(0.0 < self.lr < math.inf, "lr", "> 0 and finite")
         need(self.epochs >= 1, "epochs", ">= 1")
         need(1 <= self.minibatches <= self.num_envs * self.rollout_steps, "minibatches",
              "in [1, num_envs * rollout_steps]")
-        need(self.grad_clip is None or 0 < self.grad_clip < math.inf, "grad_clip",
-             "null or > 0")
         need(0.0 <= self.eps_start <= 1.0, "eps_start", "in [0, 1]")
         need(0.0 <= self.eps_end <= 1.0, "eps_end", "in [0, 1]")
         need(self.eps_steps >= 1, "eps_steps", ">= 1")
@@ -136,14 +129,9 @@ class PQNConfig:
         need(self.guide_steps >= 1, "guide_steps", ">= 1")
         need(self.demo_policy != "none" or self.guide_start == 0.0, "guide_start",
              "0 when demo_policy is none")
-        need(self.eval_episodes >= 0, "eval_episodes", ">= 0")
-        need(self.checkpoint_every >= 1, "checkpoint_every", ">= 1")
-        need(self.best_window >= 1, "best_window", ">= 1")
         need(self.loss_log_every >= 1, "loss_log_every", ">= 1")
-        need(self.threads >= 1, "threads", ">= 1")
         need(self.device == "cpu" or self.device.startswith("cuda"), "device",
              "cpu or cuda[:N]")
-        need(bool(self.out_dir), "out_dir", "a non-empty path")
 
 
 # The targets ----------------------------------------------------------------------------------
@@ -322,12 +310,7 @@ def load_model(run_dir: str | Path, checkpoint: str = "best"):
     data = ckpt.load(path, PQNTrainer.CHECKPOINT_FORMAT)
     torch.set_num_threads(cfg.threads)
     model = make_network(cfg, params)
-    try:
-        model.load_state_dict(data["model"])
-    except (KeyError, RuntimeError) as exc:
-        raise ckpt.CheckpointError(f"{path}: model does not match the run's config ({exc})") \
-            from None
-    return model.eval(), cfg, params
+    return ckpt.load_weights(model, data, path), cfg, params
 
 
 def load_policy(run_dir: str | Path, checkpoint: str = "best"):
