@@ -14,12 +14,11 @@ from pathlib import Path
 from typing import Any, Literal
 
 from dqjl_marl.config import (
-    ConfigError,
-    config_dir,
     field_checker,
     from_mapping,
     override,
     read_yaml,
+    shipped_path,
 )
 
 #: Largest number of vehicle slots. The counter-based random streams reserve 6 bits for the slot.
@@ -187,11 +186,7 @@ PRESETS = ("paper", "su2020ev_code", "multi_agent_dqjl_code", "realistic")
 
 def preset_path(name: str) -> Path:
     """Path of a shipped preset YAML; an unknown name is a ConfigError listing the presets."""
-    path = config_dir() / "scenarios" / f"{name}.yaml"
-    if not path.is_file():
-        available = sorted(p.stem for p in (config_dir() / "scenarios").glob("*.yaml"))
-        raise ConfigError(f"unknown scenario preset {name!r}; available: {', '.join(available)}")
-    return path
+    return shipped_path("scenarios", name, "scenario preset", or_path=False)
 
 
 def load_params(path: str | Path) -> Params:
@@ -201,9 +196,7 @@ def load_params(path: str | Path) -> Params:
 
 def load_preset(name: str) -> Params:
     """Load a shipped preset by name (``paper``, ``realistic``, ...) or a path to a YAML file."""
-    if name.endswith((".yaml", ".yml")) or "/" in name:
-        return load_params(name)
-    return load_params(preset_path(name))
+    return load_params(shipped_path("scenarios", name, "scenario preset", or_path=False))
 
 
 def make_params(preset: str | Params = "paper", **overrides: Any) -> Params:
