@@ -18,6 +18,7 @@ from dqjl_marl.train.agent_networks import greedy_yields, make_agent_network
 from dqjl_marl.train.dqfd_learner import DQfDUpdater
 
 EXPLORE_SETS = ("safe", "valid")
+DEMO_LOSSES = ("margin", "ce")
 
 
 def make_network(cfg: Any, params: Params) -> nn.Module:
@@ -63,6 +64,28 @@ def agent_margin_loss(q: torch.Tensor, can: torch.Tensor, expert: torch.Tensor, 
     return torch.where(can, torch.relu(q_o + margin - q_e), torch.zeros_like(q_e))
 
 
+def agent_ce_loss(q: torch.Tensor, can: torch.Tensor, expert: torch.Tensor) -> torch.Tensor:
+    """``(..., K)`` per-agent cross-entropy of the demonstrator's action with the agent's two
+    Q-values as logits, over its valid actions: ``logsumexp(Q) - Q(a_E)`` where the agent may
+    yield, and 0 where only continue is valid (a softmax over one action). Unlike the margin it
+    never stops pushing the two values apart: a rare label keeps its gradient once it is met."""
+    e = expert.long().unsqueeze(-1)
+    q_e = q.gather(-1, e).squeeze(-1)
+    ce = torch.logsumexp(q, dim=-1) - q_e
+    return torch.where(can, ce, torch.zeros_like(q_e))
+
+
+def agent_demo_loss(kind: str, q: torch.Tensor, can: torch.Tensor, expert: torch.Tensor,
+                    margin: float) -> torch.Tensor:
+    """``(..., K)`` the per-agent demonstration loss ``kind``: ``margin``
+    (:func:`agent_margin_loss`) or ``ce`` (:func:`agent_ce_loss`)."""
+    if kind == "margin":
+        return agent_margin_loss(q, can, expert, margin)
+    if kind == "ce":
+        return agent_ce_loss(q, can, expert)
+    raise ValueError(f"demo_loss {kind!r} is invalid; valid: {', '.join(DEMO_LOSSES)}")
+
+
 def masked_mean(x: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
     m = mask.to(x.dtype)
     return (x * m).sum() / m.sum().clamp(min=1.0)
@@ -88,7 +111,8 @@ def td_targets(
 
 
 class AgentDQfDUpdater(DQfDUpdater):
-    """Per-agent n-step Double-DQN TD loss (Huber, over the acting agents) + the margin loss;
+    """Per-agent n-step Double-DQN TD loss (Huber, over the acting agents) + the demonstration
+    loss (``demo_loss``: margin or cross-entropy);
     the optimizer step, target updates and state of
     :class:`~dqjl_marl.train.dqfd_learner.DQfDUpdater` (its target network is built by this
     module's :func:`make_network`)."""
@@ -98,9 +122,9 @@ class AgentDQfDUpdater(DQfDUpdater):
         return make_network(cfg, params)
 
     def losses(self, batch: dict[str, torch.Tensor], n_demo: int, agent_weight: float):
-        """``(total, td, margin)`` losses of ``batch`` whose last ``n_demo`` rows are
-        demonstrations; the margin loss weighs ``margin_weight`` on those and ``agent_weight``
-        (DAgger) on the others."""
+        """``(total, td, demo)`` losses of ``batch`` whose last ``n_demo`` rows are
+        demonstrations; the demonstration loss (``demo_loss``) weighs ``margin_weight`` on
+        those and ``agent_weight`` (DAgger) on the others."""
         cfg, dev = self.cfg, self.device
         b = {k: v.to(dev, non_blocking=True) for k, v in batch.items()}
         n = b["obs"].shape[0]
@@ -117,7 +141,7 @@ class AgentDQfDUpdater(DQfDUpdater):
         is_demo[n - n_demo:] = n_demo > 0
         w_demo = cfg.margin_weight if n_demo > 0 else 0.0
         if agent_weight > 0 or w_demo > 0:
-            per = agent_margin_loss(q, b["can"], b["expert"], cfg.margin)
+            per = agent_demo_loss(cfg.demo_loss, q, b["can"], b["expert"], cfg.margin)
             sel = live & b["can"]
             parts = []
             if w_demo > 0:

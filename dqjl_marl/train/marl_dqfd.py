@@ -15,14 +15,22 @@ ingredients of the learning issue that carry over, each one a recipe key
 3. **Safe exploration** (``explore``): an exploring agent draws uniformly among continue and,
    with ``safe``, yield only where ``safe_instructions`` would instruct it (``valid``: wherever
    its action mask allows a yield); epsilon per agent.
-4. **Demonstrations** (``demo_transitions``, ``demo_ratio``, ``margin``, ``margin_weight``,
-   ``pretrain_updates``): a fixed replay of ``safe_sequential`` episodes in every batch, with the
-   per-agent large-margin loss (Hester et al. 2018) ``max_a [Q_i(a) + m 1(a != a_E)] - Q_i(a_E)``
-   over the agent's valid actions, and a pre-training phase on the demonstrations alone.
-5. **DAgger labels** (``dagger_weight`` -> 0 over ``dagger_steps``): the same margin loss on the
+4. **Demonstrations** (``demo_transitions``, ``demo_ratio``, ``demo_loss``, ``margin``,
+   ``margin_weight``, ``pretrain_updates``): a fixed replay of ``safe_sequential`` episodes in
+   every batch, with a per-agent demonstration loss over the agent's valid actions: the
+   large-margin loss (Hester et al. 2018) ``max_a [Q_i(a) + m 1(a != a_E)] - Q_i(a_E)``
+   (``demo_loss: margin``) or the cross-entropy of the two values as logits (``ce``), and a
+   pre-training phase on the demonstrations alone.
+5. **DAgger labels** (``dagger_weight`` -> 0 over ``dagger_steps``): the same loss on the
    agent's own transitions, labelled with ``safe_instructions`` of the visited states.
 6. **A network that fits the observation** (``network``): the relation network over vehicle
    rows, or a flat MLP over one agent's global observation.
+
+Model selection (``best_by``): the ``best`` checkpoint is the one with the best mean training
+return over the last ``best_window`` episodes (``train``), or the one whose greedy policy has the
+best mean return on ``val_episodes`` fixed validation scenarios of the suite ``val_suite`` under
+the run's scenario model, evaluated at every checkpoint (``val``; a collision's penalty is in
+the return). Each validation is a row of ``validation.csv`` in the run folder.
 
 At evaluation only the network acts (:class:`~dqjl_marl.train.agent_networks.AgentQPolicy`:
 every live agent yields iff ``Q(yield) > Q(continue)``, masked by its action mask): no
@@ -38,7 +46,7 @@ import math
 import time
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Literal
+from typing import Any, ClassVar, Literal
 
 import numpy as np
 import torch
@@ -91,6 +99,7 @@ class MarlDQfDConfig:
     demo_policy: Literal["safe_sequential", "none"]
     demo_transitions: int
     demo_ratio: float
+    demo_loss: Literal["margin", "ce"]
     margin: float
     margin_weight: float
     pretrain_updates: int
@@ -103,13 +112,21 @@ class MarlDQfDConfig:
     eval_suite: str
     eval_episodes: int
     checkpoint_every: int
+    best_by: Literal["train", "val"]
     best_window: int
+    val_suite: str
+    val_episodes: int
     loss_log_every: int
     threads: int
     device: str
     logger: Literal["csv", "tensorboard"]
     out_dir: str
     progress: bool
+
+    LEGACY_DEFAULTS: ClassVar[dict[str, Any]] = {
+        "demo_loss": "margin", "best_by": "train", "val_suite": "train_dist", "val_episodes": 200}
+    """The keys added after the first best_marl runs, with the values that give those runs'
+    behaviour: a run folder written before them loads as that (:func:`load_run_config`)."""
 
     @property
     def variant(self) -> str:
@@ -120,6 +137,9 @@ class MarlDQfDConfig:
         need = check_shared_dqfd_fields(self)
         need(self.demo_policy != "none" or self.explore != "safe", "explore",
              "valid when demo_policy is none (safe exploration asks safe_sequential)")
+        need(self.val_episodes >= 1 or self.best_by != "val", "val_episodes",
+             ">= 1 when best_by is val")
+        need(self.val_episodes >= 0, "val_episodes", ">= 0")
 
 
 def is_marl_dqfd_mapping(data: Any) -> bool:
@@ -189,6 +209,7 @@ class MarlDQfDTrainer(Trainer):
         self.collect_s = self.update_s = 0.0
         self._t0 = time.perf_counter()
         self._stop = False
+        self.val_scenarios = self._validation_scenarios() if cfg.best_by == "val" else None
         self._open_run_folder(run_dir, resume)
 
     @property
@@ -299,6 +320,62 @@ class MarlDQfDTrainer(Trainer):
                 self._log_loss(self.updater.update(batch, n_demo, dag), eps)
         self.update_s += time.perf_counter() - t_update
 
+    # --- model selection on validation scenarios -------------------------------------------
+    def _validation_scenarios(self) -> core.State:
+        """The first ``val_episodes`` scenarios of ``val_suite`` under the run's model."""
+        from dqjl_marl.suites import load_suite
+
+        cfg = self.cfg
+        try:
+            suite = load_suite(cfg.val_suite)
+        except ConfigError as exc:
+            raise ConfigError(f"config key 'val_suite' = {cfg.val_suite!r}: {exc}") from None
+        if cfg.val_episodes > len(suite):
+            raise ConfigError(
+                f"config key 'val_episodes' = {cfg.val_episodes} is invalid; valid: 1 .. "
+                f"{len(suite)} (suite {suite.name!r} has {len(suite)} scenarios)")
+        return suite.build(np.arange(cfg.val_episodes), params=self.params)
+
+    def validate(self) -> dict[str, float]:
+        """The greedy policy's mean return, collision rate and EMV passing time on the
+        validation scenarios (no exploration, label or shield)."""
+        import copy
+
+        from dqjl_marl.policies import rollout
+
+        policy = AgentQPolicy(copy.deepcopy(self.model).cpu())
+        _, m, _ = rollout(self.params, policy, self.val_scenarios)
+        return {"val_return": float(m["return"].mean()),
+                "val_collisions": float(m["collided"].mean()),
+                "val_emv_passing_time": float(np.nanmean(m["emv_passing_time"]))
+                if np.isfinite(m["emv_passing_time"]).any() else math.nan}
+
+    def save_checkpoint(self) -> None:
+        """As the base's, but with ``best_by: val`` the score is the validation return of the
+        current network (one row of ``validation.csv`` per checkpoint)."""
+        if self.cfg.best_by != "val":
+            super().save_checkpoint()
+            return
+        val = self.validate()
+        score = val["val_return"]
+        improved = score > self.best_score
+        path = self.run_dir / "validation.csv"
+        row = {"episodes": self.episodes_done, "env_steps": self.env_steps,
+               "updates": self.updater.n_updates, **val, "best": improved}
+        with path.open("a") as fh:
+            if fh.tell() == 0:
+                fh.write(",".join(row) + "\n")
+            fh.write(",".join(str(v) for v in row.values()) + "\n")
+        offset = self.log.flush()
+        last, best = self.ckpt_dir / "last.pt", self.ckpt_dir / "best.pt"
+        if improved:
+            self.best_score = score
+        if improved or not best.exists():
+            ckpt.save(best, self._payload(offset), self.CHECKPOINT_FORMAT)
+            ckpt.copy(best, last)
+        else:
+            ckpt.save(last, self._payload(offset), self.CHECKPOINT_FORMAT)
+
     # --- checkpoints ----------------------------------------------------------------------
     def _payload(self, metrics_offset: int) -> dict[str, Any]:
         state = None if self.env.state is None else cdqn.state_to_dict(self.env.state)
@@ -345,8 +422,19 @@ class MarlDQfDTrainer(Trainer):
 
 
 # Entry points ---------------------------------------------------------------------------------
+LEGACY_DEFAULTS = MarlDQfDConfig.LEGACY_DEFAULTS
+
+
 def load_run_config(run_dir: Path) -> MarlDQfDConfig:
-    return cdqn.read_run_config(run_dir, MarlDQfDConfig)
+    """A run folder's config; one written before :data:`LEGACY_DEFAULTS`'s keys existed gets
+    them (its checkpoints load and evaluate as trained)."""
+    from dqjl_marl.runs import read_run_mapping
+
+    data = dict(read_run_mapping(run_dir))
+    data.setdefault("env_overrides", {})
+    for key, value in LEGACY_DEFAULTS.items():
+        data.setdefault(key, value)
+    return from_mapping(MarlDQfDConfig, data, source=str(Path(run_dir) / "config.yaml"))
 
 
 def load_model(run_dir: str | Path, checkpoint: str = "best"):

@@ -23,7 +23,7 @@ from dqjl_marl.train.agent_replay import AgentReplay
 TINY = [
     "episodes=6", "num_envs=4", "buffer_size=400", "batch_size=8", "learning_starts=16",
     "demo_transitions=80", "pretrain_updates=3", "eval_episodes=6", "checkpoint_every=3",
-    "progress=false", "eps_steps=200", "loss_log_every=5", "embed_dim=8",
+    "progress=false", "eps_steps=200", "loss_log_every=5", "embed_dim=8", "val_episodes=4",
 ]
 K = 3  # agents of the hand-made replays
 
@@ -190,6 +190,68 @@ def test_margin_loss_gradient_pulls_the_expert_action_ahead():
     assert q.grad[0].tolist() == [[-1.0, 1.0], [0.0, 0.0], [0.0, 0.0], [0.0, 0.0]]
 
 
+def test_agent_ce_loss_matches_a_hand_computation():
+    q = torch.tensor([[[1.0, 2.0], [3.0, 2.5], [0.0, 9.0]]])
+    can = torch.tensor([[True, True, False]])
+    got = agent_dqfd.agent_ce_loss(q, can, torch.tensor([[False, True, False]]))
+    # agent 0, expert continue: log(e^1 + e^2) - 1 = log(1 + e); agent 1, expert yield:
+    # log(e^3 + e^2.5) - 2.5 = log(1 + e^0.5); agent 2 may not yield: a softmax over continue
+    # alone, 0 whatever Q(yield) is.
+    want = [np.log(1 + np.e), np.log(1 + np.exp(0.5)), 0.0]
+    assert got[0].tolist() == pytest.approx(want, rel=1e-6)
+    # the loss by name: margin is the margin loss, a bad name says the valid ones
+    assert agent_dqfd.agent_demo_loss("ce", q, can, torch.tensor([[False, True, False]]),
+                                      0.1)[0].tolist() == pytest.approx(want, rel=1e-6)
+    m = agent_dqfd.agent_demo_loss("margin", q, can, torch.zeros(1, 3, dtype=bool), 0.1)
+    assert m.tolist() == agent_dqfd.agent_margin_loss(q, can, torch.zeros(1, 3, dtype=bool),
+                                                      0.1).tolist()
+    with pytest.raises(ValueError, match="margin, ce"):
+        agent_dqfd.agent_demo_loss("hinge", q, can, torch.zeros(1, 3, dtype=bool), 0.1)
+
+
+def test_ce_loss_gradient_is_softmax_minus_the_label_even_where_the_expert_leads():
+    q = torch.tensor([[[1.0, 2.0], [0.0, 5.0], [0.0, 9.0]]], requires_grad=True)
+    can = torch.tensor([[True, True, False]])
+    agent_dqfd.agent_ce_loss(q, can, torch.tensor([[False, True, False]])).sum().backward()
+    p0 = 1 / (1 + np.exp(-1.0))  # softmax(1, 2)[yield]
+    p1 = 1 / (1 + np.exp(-5.0))  # softmax(0, 5)[yield]
+    assert q.grad[0, 0].tolist() == pytest.approx([-p0, p0], rel=1e-6)
+    # the expert's yield leads by 5: the margin loss would be 0, the cross-entropy still pulls
+    assert q.grad[0, 1].tolist() == pytest.approx([1 - p1, -(1 - p1)], rel=1e-5)
+    assert q.grad[0, 2].tolist() == [0.0, 0.0]
+
+
+def test_updater_uses_the_recipe_demo_loss():
+    """The updater's demonstration term is the chosen per-agent loss, masked by live & can
+    and averaged over those agents (a tiny batch against the loss functions)."""
+    from dqjl_marl.train.config import load_config
+
+    params = core.make_params("paper")
+    torch.manual_seed(0)
+    n, k = 4, params.K
+    rng = np.random.default_rng(0)
+    batch = {
+        "obs": torch.from_numpy(core.observation.central(core.sample(
+            params, core.keys_from_generator(rng, n)))),
+        "action": torch.zeros(n, k, dtype=torch.long), "live": torch.ones(n, k, dtype=bool),
+        "can": torch.from_numpy(rng.random((n, k)) < 0.5),
+        "expert": torch.from_numpy(rng.random((n, k)) < 0.3),
+        "return": torch.zeros(n), "discount": torch.zeros(n), "terminated": torch.ones(n),
+        "next_live": torch.zeros(n, k, dtype=bool), "next_can": torch.zeros(n, k, dtype=bool),
+    }
+    batch["next_obs"] = batch["obs"]
+    for kind in ("margin", "ce"):
+        cfg = load_config("best_marl", {"demo_loss": kind, "embed_dim": 8})
+        net = agent_dqfd.make_network(cfg, params)
+        up = agent_dqfd.AgentDQfDUpdater(net, cfg, params, torch.device("cpu"))
+        _, _, demo = up.losses(batch, n, 0.0)
+        with torch.no_grad():
+            per = agent_dqfd.agent_demo_loss(kind, net(batch["obs"]), batch["can"],
+                                             batch["expert"], cfg.margin)
+        sel = batch["can"]
+        assert float(demo.detach()) == pytest.approx(float(per[sel].mean()), rel=1e-5)
+
+
 # networks and decentralized execution --------------------------------------------------------
 @pytest.mark.parametrize("cls", [AgentRelationQNetwork, AgentMLPQNetwork])
 def test_each_agent_gets_what_its_own_forward_gives(cls):
@@ -261,16 +323,78 @@ def test_shipped_recipe_loads_and_bad_values_name_the_key():
     assert trainer_module({"algorithm": "marl_dqfd"}) is marl_dqfd
     for bad, key in (({"n_step": 0}, "n_step"), ({"explore": "bogus"}, "explore"),
                      ({"demo_policy": "none", "demo_transitions": 0}, "demo_ratio"),
-                     ({"network": "attention"}, "network")):
+                     ({"network": "attention"}, "network"), ({"demo_loss": "hinge"}, "demo_loss"),
+                     ({"best_by": "heldout"}, "best_by"),
+                     ({"best_by": "val", "val_episodes": 0}, "val_episodes")):
         with pytest.raises(ConfigError, match=key):
             load_config("best_marl", bad)
+
+
+def test_runs_written_before_the_new_keys_load_with_their_old_behaviour(tmp_path):
+    """A run folder whose config.yaml predates demo_loss / best_by / val_* (the earlier
+    best_marl runs) loads as the margin loss with training-return selection."""
+    import yaml
+
+    from dqjl_marl.config import to_dict
+    from dqjl_marl.train.config import load_config
+
+    data = to_dict(load_config("best_marl"))
+    for k in marl_dqfd.LEGACY_DEFAULTS:
+        del data[k]
+    (tmp_path / "config.yaml").write_text(yaml.safe_dump(data))
+    cfg = marl_dqfd.load_run_config(tmp_path)
+    assert (cfg.demo_loss, cfg.best_by) == ("margin", "train")
+    assert to_dict(cfg) == to_dict(load_config("best_marl", marl_dqfd.LEGACY_DEFAULTS))
+
+
+def test_validation_inputs_are_checked_before_training(tmp_path):
+    from dqjl_marl.config import ConfigError
+    from dqjl_marl.train.config import load_config
+
+    for bad, msg in (({"val_suite": "nope"}, "val_suite"),
+                     ({"val_episodes": 2001},
+                      r"val_episodes' = 2001 is invalid; valid: 1 \.\. 2000")):
+        cfg = load_config("best_marl", {"best_by": "val", **bad})
+        with pytest.raises(ConfigError, match=msg):
+            marl_dqfd.MarlDQfDTrainer(cfg, tmp_path / "run")
+    assert not (tmp_path / "run" / "metrics.csv").exists()
+
+
+def test_best_by_val_keeps_the_checkpoint_with_the_best_validation_return(tmp_path):
+    import csv
+
+    from dqjl_marl.policies import rollout
+    from dqjl_marl.suites import load_suite
+    from dqjl_marl.train.policy import load_policy
+
+    run = tmp_path / "run"
+    tiny = [x for x in TINY if not x.startswith(("eval_episodes=", "episodes="))]
+    res = train_cli(["--config", "best_marl", "--run-dir", str(run), *tiny, "episodes=12",
+                     "eval_episodes=0", "best_by=val", "val_episodes=5", "demo_loss=ce"])
+    assert res.exit_code == 0, res.output
+    rows = list(csv.DictReader((run / "validation.csv").open()))
+    assert len(rows) >= 2 and [int(r["episodes"]) for r in rows] == sorted(
+        int(r["episodes"]) for r in rows)
+    rets = [float(r["val_return"]) for r in rows]
+    # "best" marks each new maximum; the best checkpoint replays the best validation return
+    running = -np.inf
+    for r, v in zip(rows, rets, strict=True):
+        assert (r["best"] == "True") == (v > running)
+        running = max(running, v)
+    params = core.make_params("paper")
+    scen = load_suite("train_dist").build(np.arange(5), params=params)
+    _, m, _ = rollout(params, load_policy(run, "best"), scen)
+    assert float(m["return"].mean()) == pytest.approx(max(rets), rel=1e-6)
+    _, m, _ = rollout(params, load_policy(run, "last"), scen)
+    assert float(m["return"].mean()) == pytest.approx(rets[-1], rel=1e-6)
 
 
 @pytest.mark.parametrize("extra", [
     [],
     ["network=mlp", "hidden=[16]", "explore=valid", "demo_policy=none", "demo_transitions=0",
      "demo_ratio=0", "pretrain_updates=0", "dagger_weight=0", "n_step=1",
-     "scenario=realistic"],
+     "scenario=realistic", "best_by=train"],
+    ["demo_loss=margin", "best_by=train"],  # the earlier recipe's loss and selection
 ])
 def test_smoke_run_trains_evaluates_and_loads_as_a_policy(tmp_path, extra):
     from dqjl_marl.cli import app

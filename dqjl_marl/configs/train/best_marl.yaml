@@ -28,10 +28,11 @@ grad_clip: 10.0               # max gradient norm, or null
 demo_policy: safe_sequential  # demonstrator (labels, demonstrations, safe exploration): safe_sequential | none
 demo_transitions: 30000       # env rows of demonstrator episodes kept in replay for good (0: none)
 demo_ratio: 0.25              # share of each batch drawn from the demonstrations
-margin: 0.1                   # per-agent large-margin loss margin (scaled reward units: 10 reward points)
-margin_weight: 1.0            # weight of the margin loss on the demonstrations (0: off)
+demo_loss: ce                 # per-agent demonstration loss (demonstrations and DAgger): ce (cross-entropy of the two values as logits) | margin (large-margin, margin below)
+margin: 0.1                   # demo_loss: margin's margin (scaled reward units: 10 reward points)
+margin_weight: 1.0            # weight of the demonstration loss (demo_loss) on the demonstrations (0: off)
 pretrain_updates: 2000        # updates on the demonstrations alone before interacting
-dagger_weight: 1.0            # margin loss weight on the agents' own steps labelled by safe_instructions (DAgger), decaying to 0
+dagger_weight: 1.0            # demonstration-loss weight on the agents' own steps labelled by safe_instructions (DAgger), decaying to 0
 dagger_steps: 300000          # env rows of that linear decay
 explore: safe                 # an exploring agent yields only where: safe (safe_instructions says so) | valid (its action mask allows it)
 eps_start: 0.1                # per-agent epsilon start
@@ -39,8 +40,11 @@ eps_end: 0.01                 # per-agent epsilon after the decay
 eps_steps: 100000             # env rows of the linear epsilon decay
 eval_suite: heldout           # final evaluation suite: 500 fixed held-out scenarios
 eval_episodes: 500            # scenarios of the suite in the final evaluation (0 skips it)
-checkpoint_every: 500         # write the `last` checkpoint every this many episodes
-best_window: 300              # `best` = best mean training return over this many recent episodes
+checkpoint_every: 250         # write the `last` checkpoint (and validate, best_by: val) every this many episodes
+best_by: val                  # `best` checkpoint: val (best greedy return on the validation scenarios, at every checkpoint) | train (best mean training return over best_window)
+best_window: 300              # `best` = best mean training return over this many recent episodes (best_by: train)
+val_suite: train_dist         # validation suite of best_by: val (not paper_grid, the test suite; not heldout, the final evaluation's)
+val_episodes: 200             # its first this many scenarios, under the run's scenario model
 loss_log_every: 200           # log the mean loss every this many gradient steps
 threads: 1                    # torch.set_num_threads
 device: cpu                   # cpu (tested) or cuda[:N] for the network
