@@ -182,7 +182,16 @@ def read_run_config(run_dir: str | Path, schema: type):
     if "learner" in data:  # multi-agent runs from before the batched env trained on PettingZoo
         data.setdefault("env_backend", "pettingzoo")
         data.setdefault("num_envs", 1)
-    return from_mapping(schema, data, source=str(path))
+    return from_mapping(schema, with_legacy_defaults(schema, data), source=str(path))
+
+
+def with_legacy_defaults(schema: type, data: dict[str, Any]) -> dict[str, Any]:
+    """``data`` with the values that keys added to ``schema`` after a run was written had
+    before they existed (``schema.LEGACY_DEFAULTS``, e.g. the per-agent recipe's ``demo_loss:
+    margin``), so that old run folders and checkpoints load, evaluate and resume as trained."""
+    for key, value in getattr(schema, "LEGACY_DEFAULTS", {}).items():
+        data.setdefault(key, value)
+    return data
 
 
 def read_run_mapping(run_dir: str | Path) -> dict[str, Any]:

@@ -428,13 +428,9 @@ LEGACY_DEFAULTS = MarlDQfDConfig.LEGACY_DEFAULTS
 def load_run_config(run_dir: Path) -> MarlDQfDConfig:
     """A run folder's config; one written before :data:`LEGACY_DEFAULTS`'s keys existed gets
     them (its checkpoints load and evaluate as trained)."""
-    from dqjl_marl.runs import read_run_mapping
+    from dqjl_marl.runs import read_run_config
 
-    data = dict(read_run_mapping(run_dir))
-    data.setdefault("env_overrides", {})
-    for key, value in LEGACY_DEFAULTS.items():
-        data.setdefault(key, value)
-    return from_mapping(MarlDQfDConfig, data, source=str(Path(run_dir) / "config.yaml"))
+    return read_run_config(run_dir, MarlDQfDConfig)
 
 
 def load_model(run_dir: str | Path, checkpoint: str = "best"):

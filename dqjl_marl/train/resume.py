@@ -9,7 +9,7 @@ from typing import Any
 
 from dqjl_marl.config import ConfigError, from_mapping, override, to_dict
 from dqjl_marl.folder_lock import lock_folder
-from dqjl_marl.runs import read_run_config
+from dqjl_marl.runs import read_run_config, with_legacy_defaults
 from dqjl_marl.runs import write_atomic as write_text_atomic
 from dqjl_marl.train import checkpoint as ckpt
 
@@ -60,7 +60,8 @@ def prepare_resume(run_dir: Path, schema: type, fmt: str,
     data = ckpt.load(last, fmt)
     stored_data = dict(data.get("config") or {})
     stored_data.setdefault("env_overrides", {})
-    stored = from_mapping(schema, stored_data, source=f"{last} (the config it was trained with)")
+    stored = from_mapping(schema, with_legacy_defaults(schema, stored_data),
+                          source=f"{last} (the config it was trained with)")
     old, new = to_dict(stored), to_dict(folder_cfg)
     changed = {k: ("config.yaml", new[k]) for k in old if new[k] != old[k]}
     for k, v in (overrides or {}).items():

@@ -424,3 +424,32 @@ def test_resume_gives_the_uninterrupted_run(tmp_path):
     res = train_cli(["--resume", str(b), "episodes=6"])
     assert res.exit_code == 0, res.output
     assert metric_rows(a) == metric_rows(b)
+
+
+def test_a_run_written_before_the_new_keys_resumes_as_trained(tmp_path):
+    """`dqjl train --resume` on a run folder (config.yaml and checkpoint) from before
+    demo_loss / best_by / val_* existed: it continues with the margin loss and training-return
+    selection it was trained with (runs.with_legacy_defaults)."""
+    import yaml
+
+    from dqjl_marl.train import checkpoint as ckpt
+
+    legacy = [f"{k}={v}" for k, v in marl_dqfd.LEGACY_DEFAULTS.items()]
+    run = tmp_path / "old"
+    short = [x for x in TINY if not x.startswith("episodes=")] + ["episodes=3", *legacy]
+    assert train_cli(["--config", "best_marl", "--run-dir", str(run), *short]).exit_code == 0
+    data = yaml.safe_load((run / "config.yaml").read_text())
+    for k in marl_dqfd.LEGACY_DEFAULTS:
+        del data[k]
+    (run / "config.yaml").write_text(yaml.safe_dump(data, sort_keys=False))
+    fmt = marl_dqfd.MarlDQfDTrainer.CHECKPOINT_FORMAT
+    for name in ("last", "best"):
+        path = run / "checkpoints" / f"{name}.pt"
+        payload = ckpt.load(path, fmt)
+        for k in marl_dqfd.LEGACY_DEFAULTS:
+            payload["config"].pop(k, None)
+        ckpt.save(path, payload, fmt)
+    res = train_cli(["--resume", str(run), "episodes=6"])
+    assert res.exit_code == 0, res.output
+    cfg = marl_dqfd.load_run_config(run)
+    assert cfg.episodes == 6 and (cfg.demo_loss, cfg.best_by) == ("margin", "train")

@@ -24,7 +24,7 @@ TINY = {
     "num_envs": 4, "buffer_size": 512, "batch_size": 8, "learning_starts": 16,
     "eps_steps": 200, "loss_log_every": 5, "train_every": 2, "episodes_per_batch": 1,
     "ppo_epochs": 1, "minibatch_size": 64, "demo_transitions": 40, "pretrain_updates": 2,
-    "embed_dim": 8,
+    "embed_dim": 8, "val_episodes": 2,
 }
 
 
