@@ -28,15 +28,19 @@ def _row(label: str, st: dict) -> str:
         return format_mean_ci(None if m is None else scale * m, None if c is None else scale * c,
                               d)
 
-    return (f"| {label} | {st.get('n', '-')} | {cell('emv_passing_time', 2)} | "
+    # The share of episodes in which the EMV gets through: the passing time's mean covers only
+    # those (under `realistic` a stopped lane-0 car without a gap blocks it for good).
+    n, n_emv = st.get("n"), (st.get("emv_passing_time") or {}).get("n")
+    passes = f"{100.0 * n_emv / n:.1f}" if n and n_emv is not None else "-"
+    return (f"| {label} | {st.get('n', '-')} | {cell('emv_passing_time', 2)} | {passes} | "
             f"{cell('emv_reduction_vs_siren', 1)} | {cell('collided', 1, 100.0)} | "
             f"{cell('return', 1)} |")
 
 
 def model_table(comp: dict) -> list[str]:
     """Markdown lines: the learned runs first, then the rules, from a ``compare.json``."""
-    lines = ["| policy | n | EMV passing time [s] | reduction vs siren [%] | collision rate [%] "
-             "| return |", "|---|---|---|---|---|---|"]
+    lines = ["| policy | n | EMV passing time [s] | EMV passes [%] | reduction vs siren [%] "
+             "| collision rate [%] | return |", "|---|---|---|---|---|---|---|"]
     pols = comp.get("policies", {})
     order = [k for k in pols if k not in RULES] + [k for k in RULES if k in pols]
     lines += [_row(f"**{k}**" if k not in RULES else k, pols[k]["overall"]) for k in order]

@@ -6,15 +6,10 @@ description: learning recipes on reduced budgets (both models), fast recipe (1 s
 expected_minutes: 11            # stated wall time [min]; see the measurements below
 # Measured 2026-12-13 before the learning recipes: 5.2 min of stages when idle (6.2 min from a
 # fresh clone with the install, pip cache warm), 10.6 min when shared with other jobs.
-# Measured 2026-12-17 with them (best: below), on the 2-core machine shared with training jobs
-# (load ~5): 17.0 min of stages (train 830 s, of which the 4 best-recipe runs took 264 + 395 +
-# 117 + 62 s on 2 workers; evaluate 84 s; sumo 104 s). Idle: ~10-11 min (estimated from the
-# load factor of the unchanged stages, not measured idle). That run had best_central at 600
-# episodes / 800 pre-training updates with the margin loss: 42.9% collisions on paper. Since
-# then best_central uses the cross-entropy demo loss, and quick gives it 400 episodes / 1500
-# pre-training updates (~2600 updates in all; the imitation probe of docs/results_learning.md
-# reaches -419 / 0.4% collisions after 2000 and safe_sequential's floor after 3000): not yet
-# re-measured as part of a quick run.
+# Measured 2026-12-17 (session 5, the recipes as shipped; docs/report_quick is that run), 2
+# workers on the 2-core machine shared with other jobs (load average 2.6-3): 753 s = 12.6 min
+# of stages (train 575 s, evaluate 115 s, sumo 63 s), plus the install of a fresh clone
+# (~1-2 min with the pip cache warm). Idle it is shorter; not measured idle.
 centralized:                    # the four DQN variants (dqjl variants)
   recipe: fast                  # configs/train/fast_<variant>.yaml (8 envs, 1000 episodes)
   variants: [dqn, ddqn, dueling, d3qn]
