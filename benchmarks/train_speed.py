@@ -136,6 +136,16 @@ def race(recipes: list[str], scenario: str, chunk: int, max_episodes: int, n_eva
     return out
 
 
+def _done(res: dict, work: Path, args: argparse.Namespace) -> dict:
+    """Remove the work folder (unless ``--keep``), print ``res`` and write it to ``--out``."""
+    if not args.keep:
+        shutil.rmtree(work, ignore_errors=True)
+    print(json.dumps(res, indent=2))
+    if args.out is not None:
+        args.out.write_text(json.dumps(res, indent=2))
+    return res
+
+
 def main(argv: list[str] | None = None) -> dict:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--episodes", type=int, default=2000, help="paper-recipe episodes per run")
@@ -168,23 +178,13 @@ def main(argv: list[str] | None = None) -> dict:
         res = {"race": race(args.race.split(","), args.scenario, args.race_chunk,
                             args.race_max, args.eval_episodes, args.seed, work,
                             parse_overrides(args.race_set))}
-        if not args.keep:
-            shutil.rmtree(work, ignore_errors=True)
-        print(json.dumps(res, indent=2))
-        if args.out is not None:
-            args.out.write_text(json.dumps(res, indent=2))
-        return res
+        return _done(res, work, args)
     if args.learners:
         work = Path(tempfile.mkdtemp(prefix="dqjl-learner-speed-"))
         res = {"learners": learner_speed(args.learners.split(","), args.learner_episodes,
                                          args.seed, work)}
         res["peak_rss_mib"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
-        if not args.keep:
-            shutil.rmtree(work, ignore_errors=True)
-        print(json.dumps(res, indent=2))
-        if args.out is not None:
-            args.out.write_text(json.dumps(res, indent=2))
-        return res
+        return _done(res, work, args)
 
     from dqjl_marl import core
     from dqjl_marl.train.central_dqn import resume
@@ -253,12 +253,7 @@ def main(argv: list[str] | None = None) -> dict:
     res["peak_rss_mib"] = self_kb / 1024
     if args.keep:
         res["work_dir"] = str(work)
-    else:
-        shutil.rmtree(work, ignore_errors=True)
-    print(json.dumps(res, indent=2))
-    if args.out is not None:
-        args.out.write_text(json.dumps(res, indent=2))
-    return res
+    return _done(res, work, args)
 
 
 if __name__ == "__main__":
