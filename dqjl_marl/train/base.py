@@ -76,22 +76,31 @@ def state_to_dict(state: State) -> dict[str, np.ndarray]:
     return {f: getattr(state, f).copy() for f in FIELDS}
 
 
+def checked_suite(cfg: Any, suite_key: str, size_key: str, low: int):
+    """The suite named by ``cfg.<suite_key>``, checked to hold ``cfg.<size_key>`` scenarios
+    (the final evaluation's, a validation's); a ConfigError names the key, its value and what
+    is valid (``low .. len(suite)`` for the size)."""
+    from dqjl_marl.suites import load_suite
+
+    name, n = getattr(cfg, suite_key), getattr(cfg, size_key)
+    try:
+        suite = load_suite(name)
+    except ConfigError as exc:
+        raise ConfigError(f"config key {suite_key!r} = {name!r}: {exc}") from None
+    if n > len(suite):
+        raise ConfigError(
+            f"config key {size_key!r} = {n} is invalid; valid: {low} .. "
+            f"{len(suite)} (suite {suite.name!r} has {len(suite)} scenarios)"
+        )
+    return suite
+
+
 def check_run_inputs(cfg: Any, run_dir: Path | None = None) -> None:
     """Every input the run will need, checked before its first step (a ConfigError naming the
     key): the scenario (already built by the trainer), the final evaluation's suite and size,
     and the output paths (``out_dir``, the run folder)."""
-    from dqjl_marl.suites import load_suite
-
     if cfg.eval_episodes > 0:
-        try:
-            suite = load_suite(cfg.eval_suite)
-        except ConfigError as exc:
-            raise ConfigError(f"config key 'eval_suite' = {cfg.eval_suite!r}: {exc}") from None
-        if cfg.eval_episodes > len(suite):
-            raise ConfigError(
-                f"config key 'eval_episodes' = {cfg.eval_episodes} is invalid; valid: 0 .. "
-                f"{len(suite)} (suite {suite.name!r} has {len(suite)} scenarios)"
-            )
+        checked_suite(cfg, "eval_suite", "eval_episodes", 0)
     out = Path(cfg.out_dir)
     if out.exists() and not out.is_dir():
         raise ConfigError(f"config key 'out_dir' = {cfg.out_dir!r} is a file; valid: a folder")

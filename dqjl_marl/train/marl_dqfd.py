@@ -64,7 +64,7 @@ from dqjl_marl.train.agent_dqfd import (
 )
 from dqjl_marl.train.agent_networks import AgentQPolicy, greedy_yields
 from dqjl_marl.train.agent_replay import AgentReplay
-from dqjl_marl.train.base import Trainer
+from dqjl_marl.train.base import Trainer, checked_suite
 from dqjl_marl.train.dqfd import check_shared_dqfd_fields, linear
 from dqjl_marl.train.seeding import seed_everything
 
@@ -323,18 +323,8 @@ class MarlDQfDTrainer(Trainer):
     # --- model selection on validation scenarios -------------------------------------------
     def _validation_scenarios(self) -> core.State:
         """The first ``val_episodes`` scenarios of ``val_suite`` under the run's model."""
-        from dqjl_marl.suites import load_suite
-
-        cfg = self.cfg
-        try:
-            suite = load_suite(cfg.val_suite)
-        except ConfigError as exc:
-            raise ConfigError(f"config key 'val_suite' = {cfg.val_suite!r}: {exc}") from None
-        if cfg.val_episodes > len(suite):
-            raise ConfigError(
-                f"config key 'val_episodes' = {cfg.val_episodes} is invalid; valid: 1 .. "
-                f"{len(suite)} (suite {suite.name!r} has {len(suite)} scenarios)")
-        return suite.build(np.arange(cfg.val_episodes), params=self.params)
+        suite = checked_suite(self.cfg, "val_suite", "val_episodes", 1)
+        return suite.build(np.arange(self.cfg.val_episodes), params=self.params)
 
     def validate(self) -> dict[str, float]:
         """The greedy policy's mean return, collision rate and EMV passing time on the
