@@ -56,7 +56,7 @@ from dqjl_marl.train.dqfd_learner import (  # noqa: F401 (re-exported)
     make_network,
     margin_loss,
 )
-from dqjl_marl.train.fields import check_env_overrides
+from dqjl_marl.train.fields import check_env_overrides, check_learner_fields
 from dqjl_marl.train.seeding import seed_everything
 from dqjl_marl.train.seq_replay import SeqReplay
 
@@ -75,12 +75,9 @@ def check_shared_dqfd_fields(cfg: Any):
     need(cfg.seed >= 0, "seed", "an integer >= 0")
     check_env_overrides(cfg.env_overrides)
     need(cfg.episodes >= 1, "episodes", ">= 1")
-    need(cfg.num_envs >= 1, "num_envs", ">= 1")
-    need(cfg.embed_dim >= 4, "embed_dim", ">= 4")
     need(len(cfg.hidden) >= 1 and min(cfg.hidden) >= 1, "hidden", "non-empty, sizes >= 1")
     need(cfg.n_step >= 1, "n_step", ">= 1")
     need(0.0 <= cfg.gamma <= 1.0, "gamma", "in [0, 1]")
-    need(0.0 < cfg.reward_scale < math.inf, "reward_scale", "> 0 and finite")
     need(0.0 < cfg.lr < math.inf, "lr", "> 0 and finite")
     need(cfg.batch_size >= 2, "batch_size", ">= 2")
     need(cfg.buffer_size >= cfg.num_envs, "buffer_size", ">= num_envs")
@@ -100,21 +97,12 @@ def check_shared_dqfd_fields(cfg: Any):
     need(0.0 <= cfg.margin < math.inf, "margin", ">= 0 and finite")
     need(0.0 <= cfg.margin_weight < math.inf, "margin_weight", ">= 0 and finite")
     need(cfg.pretrain_updates >= 0, "pretrain_updates", ">= 0")
-    need(0.0 <= cfg.dagger_weight < math.inf, "dagger_weight", ">= 0 and finite")
-    need(cfg.demo_policy != "none" or cfg.dagger_weight == 0.0, "dagger_weight",
-         "0 when demo_policy is none")
-    need(cfg.dagger_steps >= 1, "dagger_steps", ">= 1")
-    need(0.0 <= cfg.eps_start <= 1.0, "eps_start", "in [0, 1]")
-    need(0.0 <= cfg.eps_end <= 1.0, "eps_end", "in [0, 1]")
-    need(cfg.eps_steps >= 1, "eps_steps", ">= 1")
     need(cfg.eval_episodes >= 0, "eval_episodes", ">= 0")
     need(cfg.checkpoint_every >= 1, "checkpoint_every", ">= 1")
     need(cfg.best_window >= 1, "best_window", ">= 1")
-    need(cfg.loss_log_every >= 1, "loss_log_every", ">= 1")
     need(cfg.threads >= 1, "threads", ">= 1")
-    need(cfg.device == "cpu" or cfg.device.startswith("cuda"), "device",
-         "cpu or cuda[:N]")
     need(bool(cfg.out_dir), "out_dir", "a non-empty path")
+    check_learner_fields(cfg)  # last: a multi-key error names the same key as before
     return need
 
 

@@ -3,6 +3,7 @@ import nothing else of :mod:`dqjl_marl.train`)."""
 
 from __future__ import annotations
 
+import math
 from collections.abc import Mapping
 from typing import Any
 
@@ -16,6 +17,26 @@ def check_env_overrides(value: Any, key: str = "env_overrides") -> None:
             f"config key {key!r} = {value!r} is invalid; valid: a mapping of scenario "
             "parameter overrides, e.g. {rho: 0.5} (or {})"
         )
+
+
+def check_learner_fields(cfg: Any):
+    """Check the keys the learning recipes share (dqfd, marl_dqfd, pqn): batched envs, set
+    network width, reward scale, epsilon schedule, DAgger labels, loss log, device; returns the
+    ``need`` checker."""
+    need = field_checker(cfg)
+    need(cfg.num_envs >= 1, "num_envs", ">= 1")
+    need(cfg.embed_dim >= 4, "embed_dim", ">= 4")
+    need(0.0 < cfg.reward_scale < math.inf, "reward_scale", "> 0 and finite")
+    need(0.0 <= cfg.dagger_weight < math.inf, "dagger_weight", ">= 0 and finite")
+    need(cfg.demo_policy != "none" or cfg.dagger_weight == 0.0, "dagger_weight",
+         "0 when demo_policy is none")
+    need(cfg.dagger_steps >= 1, "dagger_steps", ">= 1")
+    need(0.0 <= cfg.eps_start <= 1.0, "eps_start", "in [0, 1]")
+    need(0.0 <= cfg.eps_end <= 1.0, "eps_end", "in [0, 1]")
+    need(cfg.eps_steps >= 1, "eps_steps", ">= 1")
+    need(cfg.loss_log_every >= 1, "loss_log_every", ">= 1")
+    need(cfg.device == "cpu" or cfg.device.startswith("cuda"), "device", "cpu or cuda[:N]")
+    return need
 
 
 def check_run_fields(cfg: Any):

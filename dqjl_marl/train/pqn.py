@@ -35,7 +35,6 @@ Rewards are multiplied by ``reward_scale`` inside the learner only.
 
 from __future__ import annotations
 
-import math
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -53,7 +52,7 @@ from dqjl_marl.train.base import Trainer, state_to_dict
 from dqjl_marl.train.central_dqn import greedy_actions
 from dqjl_marl.train.dqfd import demonstrator_actions, exploratory_actions, linear
 from dqjl_marl.train.dqfd_learner import make_network
-from dqjl_marl.train.fields import check_run_fields
+from dqjl_marl.train.fields import check_learner_fields, check_run_fields
 from dqjl_marl.train.updaters import masked_values
 
 ALGORITHM = "pqn"
@@ -108,30 +107,20 @@ class PQNConfig:
 
     def __post_init__(self) -> None:
         # seed, env_overrides, episodes, gamma, lr, hidden, grad_clip, eval_episodes,
-        # checkpoint_every, best_window, threads, out_dir: the checks every recipe shares
+        # checkpoint_every, best_window, threads, out_dir: the checks every recipe shares;
+        # num_envs, embed_dim, reward_scale, eps_*, dagger_*, loss_log_every, device: those of
+        # the learning recipes
         need = check_run_fields(self)
-        need(self.num_envs >= 1, "num_envs", ">= 1")
+        check_learner_fields(self)
         need(self.rollout_steps >= 1, "rollout_steps", ">= 1")
-        need(self.embed_dim >= 4, "embed_dim", ">= 4")
         need(0.0 <= self.lam <= 1.0, "lam", "in [0, 1]")
-        need(0.0 < self.reward_scale < math.inf, "reward_scale", "> 0 and finite")
         need(self.epochs >= 1, "epochs", ">= 1")
         need(1 <= self.minibatches <= self.num_envs * self.rollout_steps, "minibatches",
              "in [1, num_envs * rollout_steps]")
-        need(0.0 <= self.eps_start <= 1.0, "eps_start", "in [0, 1]")
-        need(0.0 <= self.eps_end <= 1.0, "eps_end", "in [0, 1]")
-        need(self.eps_steps >= 1, "eps_steps", ">= 1")
-        need(0.0 <= self.dagger_weight < math.inf, "dagger_weight", ">= 0 and finite")
-        need(self.demo_policy != "none" or self.dagger_weight == 0.0, "dagger_weight",
-             "0 when demo_policy is none")
-        need(self.dagger_steps >= 1, "dagger_steps", ">= 1")
         need(0.0 <= self.guide_start <= 1.0, "guide_start", "in [0, 1]")
         need(self.guide_steps >= 1, "guide_steps", ">= 1")
         need(self.demo_policy != "none" or self.guide_start == 0.0, "guide_start",
              "0 when demo_policy is none")
-        need(self.loss_log_every >= 1, "loss_log_every", ">= 1")
-        need(self.device == "cpu" or self.device.startswith("cuda"), "device",
-             "cpu or cuda[:N]")
 
 
 # The targets ----------------------------------------------------------------------------------
