@@ -1,6 +1,8 @@
 """Policies on every k-th ``paper_grid`` scenario under a preset (docs/results_learning.md,
 research log): mean return, collision rate, EMV passing time (over the episodes in which the
-EMV gets through) and the share of episodes in which it does.
+EMV gets through), the share of episodes in which it does, and the paired reduction of the EMV
+passing time against siren on the same scenarios (over the episodes in which both get through,
+as ``dqjl evaluate``'s "vs siren").
 
     python scripts/policy_probe.py realistic 14 safe_sequential siren planner:belief=reported
     python scripts/policy_probe.py realistic 14 runs/ft/r_s0_a:last
@@ -28,6 +30,7 @@ def main(preset: str, every: int, specs: list[str]) -> None:
     params = core.load_preset(preset)
     suite = load_suite("paper_grid")
     state = suite.build(np.arange(0, len(suite), every), params=params)
+    _, siren, _ = rollout(params, resolve_policy("siren"), state, seed=0)
     for spec in specs:
         t = time.perf_counter()
         if spec.endswith(":last") and Path(spec[:-5]).is_dir():
@@ -36,9 +39,11 @@ def main(preset: str, every: int, specs: list[str]) -> None:
             pol = resolve_policy(spec)
         _, m, _ = rollout(params, pol, state, seed=0)
         e = m["emv_passing_time"]
+        red, ci, n = core.paired_reduction(siren["emv_passing_time"], e)
         print(f"{spec:55s} return {m['return'].mean():8.1f}  collisions "
               f"{100 * m['collided'].mean():5.1f}%  EMV {np.nanmean(e):6.2f} s  passes "
-              f"{100 * np.isfinite(e).mean():5.1f}%  ({time.perf_counter() - t:.0f} s)",
+              f"{100 * np.isfinite(e).mean():5.1f}%  vs siren {red:+5.1f} ± {ci:.1f}% (n = {n})"
+              f"  ({time.perf_counter() - t:.0f} s)",
               flush=True)
 
 

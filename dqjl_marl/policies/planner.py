@@ -92,6 +92,28 @@ def _candidate(name: str, state: State, params: Params) -> np.ndarray:
     raise ValueError(f"unknown planner candidate {name!r}; valid: {', '.join(CANDIDATES)}")
 
 
+def deadlocked(state: State, params: Params) -> np.ndarray:
+    """``(B,)`` rows in which the EMV is blocked for good (docs/model.md §7, §15): a lane-0
+    vehicle that yields and has stopped, waiting to pull over, has a lane-1 vehicle that yields
+    and has stopped within the pull-over's safety gap (``pullover_requires_gap``); neither ever
+    moves again, and the EMV never overtakes."""
+    active = state.real & ~state.departed
+    stopped = active & state.z & (state.v <= 0.0)
+    wait = stopped & (state.lane == 0)
+    out = np.zeros(state.batch_size, dtype=bool)
+    if not np.count_nonzero(wait):
+        return out
+    rows, cols = np.nonzero(wait)
+    xi, li = state.x[rows, cols][:, None], state.length[rows, cols][:, None]
+    xj, lj = state.x[rows], state.length[rows]
+    wall = stopped[rows] & (state.lane[rows] == 1)
+    d = params.safety_gap
+    # the pull-over's own check (core.dynamics): intervals closer than d in either order
+    close = wall & (xi + d > xj - lj) & (xj + d > xi - li)
+    out[rows[close.any(axis=1)]] = True
+    return out
+
+
 def _repeat(state: State, idx: np.ndarray) -> State:
     return State(**{f: getattr(state, f)[idx] for f in FIELDS})
 
@@ -116,6 +138,10 @@ class Planner(Policy):
             higher by ``margin`` standard errors of the paired per-sample difference.
         belief: how a vehicle that is instructed but still reacting is recognised: ``speed``
             or ``reported`` (see the module docstring).
+        deadlock_cost: cost in the score of a rollout that ends with the EMV blocked for good
+            (:func:`deadlocked`; only under ``pullover_requires_gap``). 0 (default): the
+            docs/model.md §5 return alone, which charges a deadlock only -1 per stuck lane-0
+            vehicle and step.
         seed: seed of the planner's own Generator (``reset(seed=...)`` overrides it).
     """
 
@@ -132,6 +158,7 @@ class Planner(Policy):
         verify_samples: int = 256,
         margin: float = 2.0,
         belief: str = "speed",
+        deadlock_cost: float = 0.0,
         seed: int | None = 0,
     ) -> None:
         if int(n_samples) < 1:
@@ -158,6 +185,10 @@ class Planner(Policy):
         if belief not in BELIEFS:
             raise ValueError(f"planner belief = {belief!r} is invalid; valid: {', '.join(BELIEFS)}")
         self.belief = belief
+        if not 0 <= deadlock_cost < np.inf:
+            raise ValueError(f"planner deadlock_cost = {deadlock_cost!r} is invalid; valid: >= 0 "
+                             "and finite")
+        self.deadlock_cost = float(deadlock_cost)
         self.seed = seed
         self.rng = np.random.default_rng(seed)
         self.decisions = 0
@@ -263,6 +294,8 @@ class Planner(Policy):
             n += 1
         self.rollout_steps += n * R * C * M
         emv = np.minimum(sim.emv_x, params.road_length)
+        if self.deadlock_cost > 0 and params.pullover_requires_gap:
+            lane0 = lane0 - self.deadlock_cost * (deadlocked(sim, params) & ~hit)
         # Lane-0 part of the return (frozen after a collision) + the collision cost at the
         # estimated collision probability.
         base = (lane0 + self.emv_weight * emv).reshape(R, C, M).mean(axis=2)

@@ -156,3 +156,28 @@ def test_planner_reported_belief_knows_only_whether_a_driver_has_reacted():
     assert (fresh.reaction[state.z & ~still] == 0).all()
     with pytest.raises(ValueError, match="belief"):
         Planner(belief="telepathy")
+
+
+def test_planner_deadlock_predicate_is_a_block_for_good(realistic, helpers):
+    """``deadlocked``: a stopped lane-0 yielder beside a stopped lane-1 yielder never pulls
+    over (docs/model.md §15); beside a lane-1 vehicle that drives on it does."""
+    from dqjl_marl.policies.planner import deadlocked
+
+    base = core.exact(realistic, helpers.scenario([80.0, 82.0, 20.0], [0, 1, 1], v_b=5.0))
+    for lane1_stopped in (True, False):
+        z = base.z.copy()
+        v = base.v.copy()
+        z[0, 0] = True
+        v[0, 0] = 0.0  # the lane-0 yielder has stopped beside the lane-1 vehicle
+        if lane1_stopped:
+            z[0, 1] = True
+            v[0, 1] = 0.0
+        s = base.replace(z=z, v=v, reaction=np.zeros_like(base.reaction))
+        states, _ = helpers.run_episode(s, realistic, max_steps=80)
+        stuck = [bool(deadlocked(st, realistic)[0]) for st in states]
+        if lane1_stopped:  # blocked for good: it is still in lane 0 at the end
+            assert all(stuck) and states[-1].lane[0, 0] == 0
+        else:  # the lane-1 vehicle drives on, the gap opens, it pulls over
+            assert not any(stuck) and states[-1].lane[0, 0] == 1
+    with pytest.raises(ValueError, match="deadlock_cost"):
+        Planner(deadlock_cost=-1.0)
