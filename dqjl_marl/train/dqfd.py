@@ -131,7 +131,7 @@ class DQfDConfig:
     updates_per_step: int
     target_update: int
     grad_clip: float | None
-    demo_policy: Literal["safe_sequential", "none"]
+    demo_policy: Literal["safe_sequential", "planner", "none"]
     demo_transitions: int
     demo_ratio: float
     demo_loss: Literal["margin", "ce"]
@@ -189,6 +189,37 @@ def demonstrator_actions(state: State, params: Params) -> np.ndarray:
     """``(B,)`` centralized actions of ``safe_sequential`` (it instructs at most one vehicle
     per step, so the conversion is exact)."""
     return to_central_action(state, safe_instructions(state, params))
+
+
+PLANNER_TEACHER = {"candidates": ("none", "safe", "next"), "belief": "reported",
+                   "deadlock_cost": 2000.0}
+"""The planner as a demonstrator (``demo_policy: planner``): the candidates that instruct at
+most one vehicle per step, so that its choice is exactly one scalar action (``next_block``
+instructs several), the belief a connected vehicle can report, and a blocked EMV charged like a
+collision (only under ``pullover_requires_gap``: on ``realistic`` the return alone rewards
+pull-overs that block the EMV for good; docs/results_learning.md)."""
+
+
+def make_teacher(name: str, rng: np.random.Generator):
+    """``(state, params) -> (B,)`` demonstrator actions of ``demo_policy`` ``name``.
+
+    ``safe_sequential`` (and ``none``, whose labels are never used) is the pure function
+    :func:`demonstrator_actions`; ``planner`` is the Monte Carlo planner with
+    :data:`PLANNER_TEACHER`, drawing its rollouts from ``rng`` (the run's ``teacher`` stream,
+    saved in checkpoints, so that a resumed run makes the same decisions).
+    """
+    if name != "planner":
+        return demonstrator_actions
+    from dqjl_marl.policies.planner import Planner
+
+    planner = Planner(**PLANNER_TEACHER)
+    planner.rng = rng
+
+    def planner_actions(state: State, params: Params) -> np.ndarray:
+        return to_central_action(state, planner(state, params))
+
+    planner_actions.rng = rng
+    return planner_actions
 
 
 def next_lane0_actions(state: State) -> np.ndarray:
@@ -277,6 +308,8 @@ class DQfDTrainer(cdqn.CentralDQNTrainer):
 
         # collector ---------------------------------------------------------------------------
         self.explore_rng = self.seeds.generator("explore")
+        self.teacher_rng = self.seeds.generator("teacher")
+        self.teacher = make_teacher(cfg.demo_policy, self.teacher_rng)
         self._obs = None
 
         # counters (the names the shared loop, logger and checkpoint writer use) --------------
@@ -307,7 +340,7 @@ class DQfDTrainer(cdqn.CentralDQNTrainer):
         s = core.sample(p, core.keys_from_generator(rng, B))
         for _ in range(self.demos.T):
             obs = core.observation.central(s)
-            a = demonstrator_actions(s, p)
+            a = self.teacher(s, p)
             s2, res = core.step(s, core.central_instructions(s, a), p)
             self.demos.add(obs, a, res.reward.astype(np.float32), res.terminated, s2.done,
                            core.observation.central(s2), core.observation.action_mask(s2), a)
@@ -351,7 +384,7 @@ class DQfDTrainer(cdqn.CentralDQNTrainer):
         u = rng.random(2 * B)
         actions = cdqn.greedy_actions(self.q_values, obs, mask)
         # The demonstrator's action of this state, computed once: labels, guide, exploration.
-        demo = demonstrator_actions(s, p)
+        demo = self.teacher(s, p)
         explores = u[:B] < eps
         if explores.any():
             rand = exploratory_actions(cfg.explore, s, p, mask, rng, demo)
@@ -390,6 +423,7 @@ class DQfDTrainer(cdqn.CentralDQNTrainer):
         out = super()._payload(metrics_offset)
         out["demos"] = None if self.demos is None else self.demos.state_dict()
         out["counters"]["pretrained"] = self.pretrained
+        out["rng"]["teacher"] = self.teacher_rng.bit_generator.state
         return out
 
     def _restore_learner(self, data: dict[str, Any]) -> None:
@@ -397,6 +431,8 @@ class DQfDTrainer(cdqn.CentralDQNTrainer):
         if self.demos is not None:
             self.demos.load_state_dict(data["demos"])
         self.pretrained = bool(data["counters"]["pretrained"])
+        if "teacher" in data["rng"]:  # checkpoints written before the planner teacher: unused
+            self.teacher_rng.bit_generator.state = data["rng"]["teacher"]
 
     def finish(self) -> dict[str, Any]:
         self.model.cpu()

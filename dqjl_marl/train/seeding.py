@@ -17,9 +17,10 @@ import numpy as np
 #: exploration draws (``explore``), the multi-agent learners' episode keys (``episode``), the
 #: centralized learning recipe's demonstration episodes (``demos``) and the per-agent one's
 #: (``agent_demos``: number 2, the number that trainer drew them with before it had a stream
-#: name; it has no ``episode`` stream), and PQN's minibatch order (``minibatch``).
+#: name; it has no ``episode`` stream), PQN's minibatch order (``minibatch``) and the
+#: centralized recipe's planner demonstrator (``teacher``).
 STREAMS = {"reset": 0, "explore": 1, "episode": 2, "demos": 3, "agent_demos": 2,
-           "minibatch": 4}
+           "minibatch": 4, "teacher": 5}
 
 
 @dataclass(frozen=True)

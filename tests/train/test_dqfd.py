@@ -170,6 +170,25 @@ def test_demonstrator_actions_replay_safe_sequential():
         s, _ = core.step(s, pol(s, p), p)
 
 
+def test_planner_teacher_is_the_planner_as_one_scalar_action():
+    """``demo_policy: planner``: the planner with :data:`dqfd.PLANNER_TEACHER` (candidates that
+    instruct at most one vehicle), its rollouts drawn from the teacher stream; the scalar action
+    gives back exactly the planner's instructions."""
+    from dqjl_marl.policies.planner import Planner
+
+    p, s = _states(n=16)
+    teacher = dqfd.make_teacher("planner", np.random.default_rng(7))
+    ref = Planner(**dqfd.PLANNER_TEACHER)
+    ref.rng = np.random.default_rng(7)
+    assert dqfd.make_teacher("safe_sequential", np.random.default_rng(0)) is \
+        dqfd.demonstrator_actions
+    for _ in range(40):
+        a = teacher(s, p)
+        want = ref(s, p)
+        assert np.array_equal(core.central_instructions(s, a), want & ~s.done[:, None])
+        s, _ = core.step(s, want, p)
+
+
 def test_schedules_reach_zero_guidance():
     assert dqfd.linear(0.5, 0.0, 100, 0) == 0.5
     assert dqfd.linear(0.5, 0.0, 100, 50) == pytest.approx(0.25)
@@ -255,6 +274,7 @@ def test_shipped_recipe_loads_and_bad_values_name_the_key():
     ["network=attention", "explore=shield", "guide_start=0.5", "scenario=realistic"],
     ["network=mlp", "hidden=[16]", "explore=valid", "demo_policy=none", "demo_transitions=0",
      "demo_ratio=0", "pretrain_updates=0", "dagger_weight=0", "n_step=1"],
+    ["demo_policy=planner"],
 ])
 def test_smoke_run_trains_evaluates_and_loads_as_a_policy(tmp_path, extra):
     from dqjl_marl.train.policy import load_policy
@@ -277,11 +297,15 @@ def test_smoke_run_trains_evaluates_and_loads_as_a_policy(tmp_path, extra):
     assert np.array_equal(pol.actions(s), want)
 
 
-def test_resume_gives_the_uninterrupted_run(tmp_path):
+@pytest.mark.parametrize("extra", [[], ["demo_policy=planner"]])
+def test_resume_gives_the_uninterrupted_run(tmp_path, extra):
+    """(With the planner teacher the run also depends on its rollouts' stream, which the
+    checkpoint carries.)"""
     a, b = tmp_path / "a", tmp_path / "b"
-    assert train_cli(["--config", "best_central", "--run-dir", str(a), *TINY_DQFD]).exit_code == 0
+    cmd = ["--config", "best_central", *extra]
+    assert train_cli([*cmd, "--run-dir", str(a), *TINY_DQFD]).exit_code == 0
     short = [x for x in TINY_DQFD if not x.startswith("episodes=")] + ["episodes=3"]
-    assert train_cli(["--config", "best_central", "--run-dir", str(b), *short]).exit_code == 0
+    assert train_cli([*cmd, "--run-dir", str(b), *short]).exit_code == 0
     res = train_cli(["--resume", str(b), "episodes=6"])
     assert res.exit_code == 0, res.output
     assert metric_rows(a) == metric_rows(b)

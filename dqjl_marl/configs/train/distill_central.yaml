@@ -1,0 +1,53 @@
+# best_central taught by the Monte Carlo planner instead of safe_sequential: the same DQfD
+# trainer, network and ingredients; the demonstrations, the DAgger labels and the shield's
+# exploration set come from the planner (candidates none|safe|next, belief=reported,
+# deadlock_cost=2000; dqjl_marl/train/dqfd.py PLANNER_TEACHER). The planner decides every
+# training step, so a run takes ~20-40 min on the 2-core machine (best_central: <= 10).
+# The recommended recipe for `realistic` (docs/results_learning.md, "Taught by the planner").
+# `dqjl train --config distill_central [scenario=paper] [seed=1] [key=value ...]`. Every key is required.
+recipe: distill               # recipe name in tables and figures
+algorithm: dqfd               # the learning-recipe trainer (dqjl_marl/train/dqfd.py)
+scenario: realistic           # scenario preset (paper, realistic, ...) or a preset YAML path
+env_overrides: {}             # scenario parameter overrides, e.g. {rho: 0.5}
+seed: 0                       # seeds env episode keys, demonstrations, exploration, network init, replay
+episodes: 500                 # budget: stop after this many finished training episodes
+num_envs: 32                  # batched environments stepped together
+network: relation             # relation (pairs of vehicle rows) | attention (Transformer over rows) | mlp (the paper's)
+embed_dim: 64                 # width of the set networks' row codes
+hidden: [128, 256]            # hidden sizes of network: mlp
+n_step: 8                     # n-step targets (a yield pays off after the ~11.5-step reaction)
+td_weight: 1.0                # weight of the n-step TD loss (0: pure imitation, the ablation)
+gamma: 0.99                   # discount
+reward_scale: 0.01            # rewards are multiplied by this inside the learner only
+lr: 1.0e-3                    # Adam learning rate
+batch_size: 128               # minibatch (agent + demonstration transitions)
+buffer_size: 200000           # agent replay capacity [transitions]
+learning_starts: 2000         # agent transitions before the first update after pre-training
+updates_per_step: 1           # gradient steps after each batched env step
+target_update: 500            # hard target update every this many gradient steps
+grad_clip: 10.0               # max gradient norm, or null
+demo_policy: planner          # demonstrator: planner | safe_sequential | none (no demonstrations)
+demo_transitions: 20000       # transitions of demonstrator episodes kept in replay for good (0: none)
+demo_ratio: 0.25              # share of each batch drawn from the demonstrations
+demo_loss: ce                 # demonstration loss: ce (masked cross-entropy of the Q-values) | margin (DQfD's large margin)
+margin: 0.1                   # demo_loss margin: the margin in scaled reward units (10 reward points)
+margin_weight: 1.0            # weight of the demonstration loss on the demonstrations (0: off)
+pretrain_updates: 2000        # updates on the demonstrations alone before interacting
+dagger_weight: 1.0            # demonstration loss weight on the agent's own transitions, labelled by the demonstrator (DAgger); decays to 0
+dagger_steps: 300000          # env transitions of that linear decay (the default budget is ~95,000: it ends near 0.7)
+explore: shield               # exploratory actions among: valid | shield (nobody or the safe_sequential action) | candidates (+ the next lane-0 vehicle)
+eps_start: 0.05               # epsilon-greedy start
+eps_end: 0.01                 # epsilon after the decay
+eps_steps: 60000              # env transitions of the linear epsilon decay
+guide_start: 0.0              # probability that a step follows the demonstrator (decays to 0)
+guide_steps: 100000           # env transitions of the guide's linear decay
+eval_suite: heldout           # final evaluation suite: 500 fixed held-out scenarios
+eval_episodes: 500            # scenarios of the suite in the final evaluation (0 skips it)
+checkpoint_every: 250         # write the `last` checkpoint every this many episodes
+best_window: 200              # `best` = best mean training return over this many recent episodes
+loss_log_every: 200           # log the mean loss every this many gradient steps
+threads: 1                    # torch.set_num_threads
+device: cpu                   # cpu (tested) or cuda[:N] for the network
+logger: csv                   # csv (metrics.csv) or tensorboard
+out_dir: runs                 # parent folder of the run folders
+progress: true                # show a tqdm bar
