@@ -2,7 +2,7 @@
 
 From the `dqjl evaluate` folders of the learning study (``EV/<model>/<name>/episodes.csv``,
 ``<model>`` = paper, realistic; ``<name>`` = none, siren, safe_sequential, all_now,
-``best_central__s<seed>``, ``ablation_<what>``) and the run folders
+``best_central__s<seed>``, ``distill_central__s<seed>``, ``ablation_<what>``) and the run folders
 (``RUNS/best_central__<model>__s<seed>``):
 
 - ``table``: per model, per seed and pooled over seeds: EMV passing time, its paired reduction
@@ -34,6 +34,7 @@ from dqjl_marl.runs import run_identity
 
 KEYS = ("return", "collided", "emv_passing_time")
 MODELS = ("paper", "realistic")
+RECIPES = ("best_central", "distill_central")  # run evaluations named <recipe>__s<seed>
 
 
 def load(ev: Path, model: str, name: str) -> dict[str, np.ndarray] | None:
@@ -77,13 +78,14 @@ def table(ev: Path) -> None:
         for p, m in base.items():
             if m is not None:
                 print(row(p, m, base))
-        seeds = [(s, m) for s in range(10)
-                 if (m := load(ev, model, f"best_central__s{s}")) is not None]
-        for s, m in seeds:
-            print(row(f"best_central seed {s}", m, base))
-        if len(seeds) > 1:
-            pool = {k: np.concatenate([m[k] for _, m in seeds]) for k in KEYS}
-            print(row(f"**best_central, {len(seeds)} seeds pooled**", pool, base, len(seeds)))
+        for recipe in RECIPES:
+            seeds = [(s, m) for s in range(10)
+                     if (m := load(ev, model, f"{recipe}__s{s}")) is not None]
+            for s, m in seeds:
+                print(row(f"{recipe} seed {s}", m, base))
+            if len(seeds) > 1:
+                pool = {k: np.concatenate([m[k] for _, m in seeds]) for k in KEYS}
+                print(row(f"**{recipe}, {len(seeds)} seeds pooled**", pool, base, len(seeds)))
         for d in sorted((ev / model).glob("ablation_*")):
             m = load(ev, model, d.name)
             if m is not None:

@@ -2,8 +2,9 @@
 # trainer, network and ingredients; the demonstrations, the DAgger labels and the shield's
 # exploration set come from the planner (candidates none|safe|next, belief=reported,
 # deadlock_cost=2000; dqjl_marl/train/dqfd.py PLANNER_TEACHER). The planner decides every
-# training step, so a run takes ~20-40 min on the 2-core machine (best_central: <= 10).
-# The recommended recipe for `realistic` (docs/results_learning.md, "Taught by the planner").
+# training step, so a run takes ~30-60 min on the 2-core machine (best_central: <= 10).
+# Experimental, not yet reliable: one seed of two collided in 14% of the held-out episodes
+# (docs/results_learning.md, research log, "Session 6: a stronger teacher").
 # `dqjl train --config distill_central [scenario=paper] [seed=1] [key=value ...]`. Every key is required.
 recipe: distill               # recipe name in tables and figures
 algorithm: dqfd               # the learning-recipe trainer (dqjl_marl/train/dqfd.py)
