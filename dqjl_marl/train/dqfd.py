@@ -22,7 +22,10 @@ adds are the ingredients of the learning issue, each one switchable in the recip
    cross-entropy of the Q-values, ``demo_loss: ce``) on it, a pre-training phase on the
    demonstrations alone, and DAgger: the agent's own transitions carry the demonstrator's
    action for the state, and the same loss applies to them with a weight that decays from
-   ``dagger_weight`` to 0 over ``dagger_steps`` env transitions.
+   ``dagger_weight`` to 0 over ``dagger_steps`` env transitions. The demonstrator
+   (``demo_policy``) is ``safe_sequential`` or the Monte Carlo planner (:func:`make_teacher`,
+   recipe ``distill_central``); with the planner, the ``shield`` and ``candidates``
+   exploration sets hold the planner's action where they name the ``safe_sequential`` one.
 5. **A network that fits the observation** (``network``): a relation network or an attention
    encoder over the vehicle rows (:mod:`dqjl_marl.train.set_networks`), or the paper's MLP.
 
@@ -218,7 +221,6 @@ def make_teacher(name: str, rng: np.random.Generator):
     def planner_actions(state: State, params: Params) -> np.ndarray:
         return to_central_action(state, planner(state, params))
 
-    planner_actions.rng = rng
     return planner_actions
 
 

@@ -3,8 +3,9 @@
 # exploration set come from the planner (candidates none|safe|next, belief=reported,
 # deadlock_cost=2000; dqjl_marl/train/dqfd.py PLANNER_TEACHER). The planner decides every
 # training step, so a run takes ~30-60 min on the 2-core machine (best_central: <= 10).
-# Experimental, not yet reliable: one seed of two collided in 14% of the held-out episodes
-# (docs/results_learning.md, research log, "Session 6: a stronger teacher").
+# Experimental, not yet reliable: its best run so far (seed 0, these settings) collides in
+# 1.7-5% of held-out episodes (docs/results_learning.md, research log, "Session 6: a stronger
+# teacher").
 # `dqjl train --config distill_central [scenario=paper] [seed=1] [key=value ...]`. Every key is required.
 recipe: distill               # recipe name in tables and figures
 algorithm: dqfd               # the learning-recipe trainer (dqjl_marl/train/dqfd.py)
@@ -24,7 +25,7 @@ lr: 1.0e-3                    # Adam learning rate
 batch_size: 128               # minibatch (agent + demonstration transitions)
 buffer_size: 200000           # agent replay capacity [transitions]
 learning_starts: 2000         # agent transitions before the first update after pre-training
-updates_per_step: 1           # gradient steps after each batched env step
+updates_per_step: 4           # gradient steps after each batched env step (1: seed 0 collided in 14%)
 target_update: 500            # hard target update every this many gradient steps
 grad_clip: 10.0               # max gradient norm, or null
 demo_policy: planner          # demonstrator: planner | safe_sequential | none (no demonstrations)
