@@ -369,14 +369,17 @@ class Trainer:
                 "counters": self._counters(), "metrics_offset": metrics_offset}
 
     def save_checkpoint(self) -> None:
-        """Write ``last`` (and ``best`` when the recent training score improved).
+        """Write ``last`` (and ``best`` when the recent training score improved)."""
+        self._save_scored(float(np.mean(self.recent)) if self.recent else -math.inf)
+
+    def _save_scored(self, score: float) -> None:
+        """Write ``last``, and ``best`` too when ``score`` beats ``best_score``.
 
         ``best`` is written first: ``last`` records the improved ``best_score``, so a kill
         between the two files must not leave a ``last`` whose better model ``best`` lacks (a
         resume from the older ``last`` writes the same ``best`` again)."""
         offset = self.log.flush()
         last, best = self.ckpt_dir / "last.pt", self.ckpt_dir / "best.pt"
-        score = float(np.mean(self.recent)) if self.recent else -math.inf
         improved = score > self.best_score
         if improved:
             self.best_score = score

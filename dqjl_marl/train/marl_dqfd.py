@@ -356,15 +356,7 @@ class MarlDQfDTrainer(Trainer):
             if fh.tell() == 0:
                 fh.write(",".join(row) + "\n")
             fh.write(",".join(str(v) for v in row.values()) + "\n")
-        offset = self.log.flush()
-        last, best = self.ckpt_dir / "last.pt", self.ckpt_dir / "best.pt"
-        if improved:
-            self.best_score = score
-        if improved or not best.exists():
-            ckpt.save(best, self._payload(offset), self.CHECKPOINT_FORMAT)
-            ckpt.copy(best, last)
-        else:
-            ckpt.save(last, self._payload(offset), self.CHECKPOINT_FORMAT)
+        self._save_scored(score)
 
     # --- checkpoints ----------------------------------------------------------------------
     def _payload(self, metrics_offset: int) -> dict[str, Any]:
