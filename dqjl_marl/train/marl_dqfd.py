@@ -424,12 +424,7 @@ def load_model(run_dir: str | Path, checkpoint: str = "best"):
     data = ckpt.load(path, MarlDQfDTrainer.CHECKPOINT_FORMAT)
     torch.set_num_threads(cfg.threads)
     model = make_network(cfg, params)
-    try:
-        model.load_state_dict(data["model"])
-    except (KeyError, RuntimeError) as exc:
-        raise ckpt.CheckpointError(f"{path}: model does not match the run's config ({exc})") \
-            from None
-    return model.eval(), cfg, params
+    return ckpt.load_weights(model, data, path), cfg, params
 
 
 def load_policy(run_dir: str | Path, checkpoint: str = "best") -> AgentQPolicy:
