@@ -78,6 +78,9 @@ def _candidate(name: str, state: State, params: Params) -> np.ndarray:
     if name == "siren":
         return Siren()(state, params)
     if name in ("next", "next_block"):
+        # Only connected vehicles can be told (an instruction to another one is a no-op in the
+        # core: the siren reaches it), so "the next one" is the rearmost connected one.
+        free = free & state.connected
         cand = free & (state.lane == 0)
         score = np.where(cand, state.x, np.inf)
         r = score.argmin(axis=1)

@@ -325,7 +325,12 @@ class _Episode:
         vs = np.where(active, v, 0.0)
         rear, lead_v = lane0_leader(xs[None], vs[None], length[None],
                                     (active & (lane == 0))[None])
+        # Remaining reaction steps as the core counts them at the start of step t (a yield
+        # instructed at t0 with draw r brakes from step t0 + r = brake_from): what a connected
+        # vehicle reports (the planner's belief=reported, the learner's reacted flag).
+        reaction = np.where(self.z, np.maximum(self.brake_from - t, 0), 0)
         return self.state.replace(
+            reaction=reaction[None].astype(self.state.reaction.dtype),
             x=xs[None], lane=lane[None], v=vs[None], z=self.z[None].copy(),
             departed=departed[None], instructed_at=self.instructed_at[None].copy(),
             order=sort_order(xs[None], lane[None], active[None], L),

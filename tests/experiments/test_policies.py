@@ -181,3 +181,24 @@ def test_planner_deadlock_predicate_is_a_block_for_good(realistic, helpers):
             assert not any(stuck) and states[-1].lane[0, 0] == 1
     with pytest.raises(ValueError, match="deadlock_cost"):
         Planner(deadlock_cost=-1.0)
+
+
+def test_planner_next_candidates_name_connected_vehicles_only(paper):
+    """``next`` and ``next_block`` pick the rearmost *connected* lane-0 vehicle: telling an
+    unconnected one is a no-op in the core, so it is no candidate of its own."""
+    from dqjl_marl.policies.planner import _candidate
+
+    state = core.sample(paper, core.keys_from_seeds(np.arange(20) + 3), n=12, v_b=5.0)
+    lane0 = state.real & (state.lane == 0)
+    score = np.where(lane0, state.x, np.inf)
+    rear = score.argmin(axis=1)
+    rows = np.arange(state.batch_size)
+    connected = state.connected.copy()
+    connected[rows, rear] = False  # the rearmost lane-0 vehicle cannot be told
+    cut = state.replace(connected=connected)
+    for name in ("next", "next_block"):
+        out = _candidate(name, cut, paper)
+        assert not (out & ~cut.connected).any()
+        assert not out[rows, rear].any()
+    full = _candidate("next", state, paper)  # rho = 1: unchanged, the rearmost one
+    assert full[rows, rear].all()

@@ -198,3 +198,25 @@ def test_workers_dying_at_start_stop_the_study(tmp_path):
     spec = StudySpec(suite="smoke_grid", systems=("none",), policy=None, indices=(0,))
     with pytest.raises(RuntimeError, match="died while starting"):
         run_study(spec, tmp_path / "s", workers=1, faults={"startup": "kill"}, progress=False)
+
+
+def test_live_state_reports_the_remaining_reaction_as_the_core_counts_it():
+    """The live state a closed-loop controller sees carries the core's reaction counter
+    (``brake_from - t`` while a yield reacts, 0 once it brakes): the planner's
+    ``belief=reported`` reads it. Before, every yield looked as if it had reacted already."""
+    state = core.sample(PARAMS, core.keys_from_seeds([5]), n=8, v_b=6.0)
+    draws = core.rng.geometric(state.key[0], core.rng.REACTION, 0, np.arange(8),
+                               PARAMS.reaction_p)
+    seen = []
+
+    class Recorder(harness.Controller):
+        needs_state = True
+
+        def instruct(self, t, live, params):
+            seen.append(live.reaction[0, :8].copy())
+            return np.full(params.max_vehicles, t == 0)
+
+    harness.run_episode(state, PARAMS, Recorder())
+    assert (seen[0] == 0).all()  # step 0: nobody instructed yet
+    for t in range(1, 6):  # instructed at step 0: the core's counter at the start of step t
+        np.testing.assert_array_equal(seen[t], np.maximum(draws - t, 0))
