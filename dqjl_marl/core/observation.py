@@ -49,6 +49,40 @@ def central(state: State) -> np.ndarray:
     return obs
 
 
+REPORTED_FEATURES = (*CENTRAL_FEATURES, "reacted")
+"""The learners' optional ``observation: reported`` (docs/model.md §6): the centralized row plus
+the flag a connected vehicle reports once its driver has reacted to an instruction (1: it brakes
+now; 0: not instructed, or instructed and still reacting). It is what the planner's
+``belief=reported`` knows; never how long a reaction has left."""
+
+
+def reacted(state: State) -> np.ndarray:
+    """``(B, K)`` bool: on-segment vehicles that yield and whose reaction is over (they brake)."""
+    return state.real & ~state.departed & state.z & (state.reaction == 0)
+
+
+def central_reported(state: State) -> np.ndarray:
+    """``(B, K, 7)`` float32: :func:`central` and the :func:`reacted` flag as a last column."""
+    obs = np.empty((*state.x.shape, len(REPORTED_FEATURES)), dtype=np.float32)
+    obs[..., :CENTRAL_DIM] = central(state)
+    obs[..., CENTRAL_DIM] = reacted(state)
+    return obs
+
+
+LEARNER_OBSERVATIONS = {"central": (central, CENTRAL_FEATURES),
+                        "reported": (central_reported, REPORTED_FEATURES)}
+"""The centralized learners' observations: ``name -> (function of the state, features)``."""
+
+
+def learner_observation(name: str):
+    """``(function, n_features)`` of the centralized learner observation ``name``."""
+    if name not in LEARNER_OBSERVATIONS:
+        raise ValueError(f"observation {name!r} is invalid; valid: "
+                         f"{', '.join(LEARNER_OBSERVATIONS)}")
+    fn, feats = LEARNER_OBSERVATIONS[name]
+    return fn, len(feats)
+
+
 def action_mask(state: State) -> np.ndarray:
     """``(B, K + 1)`` bool centralized action mask (last entry: instruct nobody, always True):
     slot ``i`` while it holds a connected on-segment vehicle that does not yield yet."""

@@ -27,7 +27,10 @@ adds are the ingredients of the learning issue, each one switchable in the recip
    recipe ``distill_central``); with the planner, the ``shield`` and ``candidates``
    exploration sets hold the planner's action where they name the ``safe_sequential`` one.
 5. **A network that fits the observation** (``network``): a relation network or an attention
-   encoder over the vehicle rows (:mod:`dqjl_marl.train.set_networks`), or the paper's MLP.
+   encoder over the vehicle rows (:mod:`dqjl_marl.train.set_networks`), or the paper's MLP; and
+   the rows it reads (``observation``): the paper's ``central`` ``[x, y, v, z, b*, l]``, or
+   ``reported``, which adds the flag a connected vehicle reports once its driver has reacted
+   (what the planner teacher's ``belief=reported`` knows; docs/model.md §6).
 
 At evaluation only the greedy network acts (``QPolicy``: masked argmax over the valid actions):
 no demonstrator, shield or guide is in the loop. Rewards are multiplied by ``reward_scale``
@@ -39,14 +42,14 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Literal
+from typing import Any, ClassVar, Literal
 
 import numpy as np
 import torch
 
 from dqjl_marl import core
 from dqjl_marl.config import ConfigError, from_mapping, override, read_yaml
-from dqjl_marl.core.observation import CENTRAL_DIM
+from dqjl_marl.core.observation import learner_observation
 from dqjl_marl.core.params import Params
 from dqjl_marl.core.state import State
 from dqjl_marl.policies.rules import to_central_action
@@ -121,6 +124,7 @@ class DQfDConfig:
     episodes: int
     num_envs: int
     network: Literal["relation", "attention", "mlp"]
+    observation: Literal["central", "reported"]
     embed_dim: int
     hidden: tuple[int, ...]
     n_step: int
@@ -159,6 +163,10 @@ class DQfDConfig:
     logger: Literal["csv", "tensorboard"]
     out_dir: str
     progress: bool
+
+    LEGACY_DEFAULTS: ClassVar[dict[str, Any]] = {"observation": "central"}
+    """Keys added after the first runs, with the value those runs trained with (a run folder
+    written before them loads, evaluates and resumes as trained)."""
 
     @property
     def variant(self) -> str:
@@ -294,12 +302,13 @@ class DQfDTrainer(cdqn.CentralDQNTrainer):
         self.state = self._fresh_states()
 
         # model and loss ----------------------------------------------------------------------
+        self.observe, n_features = learner_observation(cfg.observation)
         self.model = make_network(cfg, self.params).to(self.device)
         self.updater = DQfDUpdater(self.model, cfg, self.params, self.device)
         self.q_values = self._q_cpu
 
         # buffers: the agent's own steps and the fixed demonstrations --------------------------
-        shape = (self.params.K, CENTRAL_DIM)
+        shape = (self.params.K, n_features)
         steps = max(1, cfg.buffer_size // cfg.num_envs)
         self.buffer = SeqReplay(steps, cfg.num_envs, shape, self.params.n_actions, cfg.seed)
         self.demos = None
@@ -341,11 +350,11 @@ class DQfDTrainer(cdqn.CentralDQNTrainer):
         p, B = self.params, self.cfg.num_envs
         s = core.sample(p, core.keys_from_generator(rng, B))
         for _ in range(self.demos.T):
-            obs = core.observation.central(s)
+            obs = self.observe(s)
             a = self.teacher(s, p)
             s2, res = core.step(s, core.central_instructions(s, a), p)
             self.demos.add(obs, a, res.reward.astype(np.float32), res.terminated, s2.done,
-                           core.observation.central(s2), core.observation.action_mask(s2), a)
+                           self.observe(s2), core.observation.action_mask(s2), a)
             if s2.done.any():
                 s2 = core.where(s2.done, core.sample(p, core.keys_from_generator(rng, B)), s2)
             s = s2
@@ -377,7 +386,7 @@ class DQfDTrainer(cdqn.CentralDQNTrainer):
         t_collect = time.perf_counter()
         s = self.state
         if self._obs is None:
-            self._obs = core.observation.central(s), core.observation.action_mask(s)
+            self._obs = self.observe(s), core.observation.action_mask(s)
         obs, mask = self._obs
         eps = linear(cfg.eps_start, cfg.eps_end, cfg.eps_steps, self.env_steps)
         guide = linear(cfg.guide_start, 0.0, cfg.guide_steps, self.env_steps)
@@ -397,7 +406,7 @@ class DQfDTrainer(cdqn.CentralDQNTrainer):
                 actions = np.where(guided, demo, actions)
         expert = demo if cfg.demo_policy != "none" else actions
         s2, res = core.step(s, core.central_instructions(s, actions), p)
-        obs2, mask2 = core.observation.central(s2), core.observation.action_mask(s2)
+        obs2, mask2 = self.observe(s2), core.observation.action_mask(s2)
         self.buffer.add(obs, actions, res.reward.astype(np.float32), res.terminated, s2.done,
                         obs2, mask2, expert)
         self.env_steps += B
@@ -405,7 +414,7 @@ class DQfDTrainer(cdqn.CentralDQNTrainer):
         if done.any():
             self._log_finished(s2, eps)
             s2 = core.where(done, self._fresh_states(), s2)
-            obs2, mask2 = core.observation.central(s2), core.observation.action_mask(s2)
+            obs2, mask2 = self.observe(s2), core.observation.action_mask(s2)
         self.state, self._obs = s2, (obs2, mask2)
         t_update = time.perf_counter()
         self.collect_s += t_update - t_collect

@@ -17,10 +17,12 @@ from dqjl_marl.train.updaters import masked_values
 
 
 def make_network(cfg: Any, params: Params) -> nn.Module:
-    """The recipe's Q-network: ``(..., K, 6) -> (..., K + 1)``."""
+    """The recipe's Q-network: ``(..., K, F) -> (..., K + 1)`` (``F`` features of the recipe's
+    ``observation``; recipes without the key read the paper's ``central`` rows)."""
+    observation = getattr(cfg, "observation", "central")
     if cfg.network == "mlp":
-        return QNetwork(params, cfg.hidden)
-    return make_set_network(params, cfg.network, cfg.embed_dim)
+        return QNetwork(params, cfg.hidden, observation)
+    return make_set_network(params, cfg.network, cfg.embed_dim, observation)
 
 
 

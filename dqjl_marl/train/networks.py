@@ -16,12 +16,13 @@ from collections.abc import Sequence
 import torch
 from torch import nn
 
-from dqjl_marl.core.observation import CENTRAL_DIM
+from dqjl_marl.core.observation import CENTRAL_DIM, learner_observation
 from dqjl_marl.core.params import Params
 
 
-def feature_scales(params: Params) -> torch.Tensor:
-    """``(6,)`` divisors of the features ``[x, y, v, z, b*, l]``."""
+def feature_scales(params: Params, n_features: int = CENTRAL_DIM) -> torch.Tensor:
+    """``(n_features,)`` divisors of the features ``[x, y, v, z, b*, l]`` and of any 0/1 flags
+    after them (``observation: reported``'s ``reacted``: divisor 1)."""
     return torch.tensor(
         [
             params.road_length,
@@ -30,7 +31,7 @@ def feature_scales(params: Params) -> torch.Tensor:
             1.0,
             params.decel_max,
             params.length_max,
-        ],
+        ] + [1.0] * (n_features - CENTRAL_DIM),
         dtype=torch.float32,
     )
 
@@ -48,14 +49,19 @@ class QNetwork(nn.Module):
     Args:
         params: scenario parameters (``K`` and the normalisation scales).
         hidden: hidden layer sizes; the paper's ``(128, 256)``.
+        observation: the learner observation it reads
+            (:data:`~dqjl_marl.core.observation.LEARNER_OBSERVATIONS`; the paper's ``central``).
     """
 
-    def __init__(self, params: Params, hidden: Sequence[int] = (128, 256)) -> None:
+    def __init__(self, params: Params, hidden: Sequence[int] = (128, 256),
+                 observation: str = "central") -> None:
         super().__init__()
         self.n_slots = params.K
         self.n_actions = params.n_actions
-        self.register_buffer("scale", feature_scales(params))
-        self.trunk = _mlp([CENTRAL_DIM * params.K, *hidden])
+        self.observation = observation
+        n_features = learner_observation(observation)[1]
+        self.register_buffer("scale", feature_scales(params, n_features))
+        self.trunk = _mlp([n_features * params.K, *hidden])
         self.head = nn.Linear(hidden[-1], self.n_actions)
 
     def features(self, obs: torch.Tensor) -> torch.Tensor:

@@ -12,7 +12,7 @@ from typing import Any
 import numpy as np
 
 from dqjl_marl.core.dynamics import central_instructions
-from dqjl_marl.core.observation import action_mask, central
+from dqjl_marl.core.observation import action_mask, learner_observation
 from dqjl_marl.core.params import Params
 from dqjl_marl.core.state import State
 from dqjl_marl.policies.rules import Policy
@@ -22,7 +22,8 @@ class QPolicy(Policy):
     """Greedy masked policy of a Q-network.
 
     Args:
-        model: a :class:`~dqjl_marl.train.networks.QNetwork` (``(B, K, 6) -> (B, K + 1)``).
+        model: a :class:`~dqjl_marl.train.networks.QNetwork` (``(B, K, F) -> (B, K + 1)``); its
+            ``observation`` attribute (default ``central``) names the rows it reads.
         name: shown in tables, e.g. ``ddqn@<run-folder>``.
     """
 
@@ -30,6 +31,8 @@ class QPolicy(Policy):
         self.model = model.eval()
         self.name = name
         self.n_slots = int(model.n_slots)
+        # The observation the network was trained on (the paper's rows unless it says).
+        self.observe = learner_observation(getattr(model, "observation", "central"))[0]
 
     def actions(self, state: State) -> np.ndarray:
         """``(B,)`` centralized actions (``K`` = instruct nobody)."""
@@ -41,7 +44,7 @@ class QPolicy(Policy):
                 f"the state has {state.n_slots}"
             )
         with torch.no_grad():
-            q = self.model(torch.from_numpy(central(state)))
+            q = self.model(torch.from_numpy(self.observe(state)))
             mask = torch.from_numpy(action_mask(state))
             q = torch.where(mask, q, torch.finfo(q.dtype).min)
             return q.argmax(-1).numpy()

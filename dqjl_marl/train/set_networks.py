@@ -28,6 +28,7 @@ from __future__ import annotations
 import torch
 from torch import nn
 
+from dqjl_marl.core.observation import CENTRAL_DIM, learner_observation
 from dqjl_marl.core.params import Params
 from dqjl_marl.train.networks import feature_scales
 
@@ -45,11 +46,16 @@ class _SetQBase(nn.Module):
 
     ROW_DIM = 9  # the 6 normalised features, rear / L, the on-segment flag, the stopped flag
 
-    def __init__(self, params: Params, embed_dim: int) -> None:
+    def __init__(self, params: Params, embed_dim: int, observation: str = "central") -> None:
         super().__init__()
         self.n_slots = params.K
         self.n_actions = params.n_actions
-        self.register_buffer("scale", feature_scales(params))
+        self.observation = observation
+        n_features = learner_observation(observation)[1]
+        # Flags after the 6 features (observation: reported) join each row's code as they are.
+        self.n_extra = n_features - CENTRAL_DIM
+        self.ROW_DIM = type(self).ROW_DIM + self.n_extra
+        self.register_buffer("scale", feature_scales(params, n_features))
         self.register_buffer("road_length", torch.tensor(float(params.road_length)))
         self.safety_gap = float(params.safety_gap)
         self.row_head = nn.Sequential(_block(embed_dim, embed_dim), nn.Linear(embed_dim, 1))
@@ -60,9 +66,10 @@ class _SetQBase(nn.Module):
         active = obs.abs().sum(-1) > 0
         rear = (obs[..., 0] - obs[..., 5]) / self.road_length
         stopped = active & (obs[..., 2] <= 0)
+        scaled = obs / self.scale
         feats = torch.cat(
-            [obs / self.scale, rear.unsqueeze(-1), active.unsqueeze(-1).to(obs.dtype),
-             stopped.unsqueeze(-1).to(obs.dtype)], dim=-1
+            [scaled[..., :CENTRAL_DIM], rear.unsqueeze(-1), active.unsqueeze(-1).to(obs.dtype),
+             stopped.unsqueeze(-1).to(obs.dtype), scaled[..., CENTRAL_DIM:]], dim=-1
         )
         return feats, active
 
@@ -86,8 +93,9 @@ class RelationQNetwork(_SetQBase):
         pair_dim: width of the pair codes (the ``K x K`` part: the cost of the network).
     """
 
-    def __init__(self, params: Params, embed_dim: int = 64, pair_dim: int = 32) -> None:
-        super().__init__(params, embed_dim)
+    def __init__(self, params: Params, embed_dim: int = 64, pair_dim: int = 32,
+                 observation: str = "central") -> None:
+        super().__init__(params, embed_dim, observation)
         r, e, p = self.ROW_DIM, embed_dim, pair_dim
         self.row_enc = _block(r, e)
         # The pair layer is linear in [row i, row j, gaps]: the row parts are computed once per
@@ -140,9 +148,10 @@ class AttentionQNetwork(_SetQBase):
     """
 
     def __init__(
-        self, params: Params, embed_dim: int = 64, n_layers: int = 2, n_heads: int = 4
+        self, params: Params, embed_dim: int = 64, n_layers: int = 2, n_heads: int = 4,
+        observation: str = "central",
     ) -> None:
-        super().__init__(params, embed_dim)
+        super().__init__(params, embed_dim, observation)
         self.row_enc = nn.Sequential(
             _block(self.ROW_DIM, embed_dim), nn.Linear(embed_dim, embed_dim)
         )
@@ -162,10 +171,11 @@ class AttentionQNetwork(_SetQBase):
         return self.heads(emb, active).reshape(*lead, self.n_actions)
 
 
-def make_set_network(params: Params, kind: str, embed_dim: int) -> nn.Module:
+def make_set_network(params: Params, kind: str, embed_dim: int,
+                     observation: str = "central") -> nn.Module:
     """``relation`` or ``attention``; anything else is a ValueError naming the valid kinds."""
     if kind == "relation":
-        return RelationQNetwork(params, embed_dim)
+        return RelationQNetwork(params, embed_dim, observation=observation)
     if kind == "attention":
-        return AttentionQNetwork(params, embed_dim)
+        return AttentionQNetwork(params, embed_dim, observation=observation)
     raise ValueError(f"network {kind!r} is invalid; valid: relation, attention, mlp")

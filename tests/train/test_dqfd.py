@@ -233,18 +233,37 @@ def test_valid_mask_from_observations_equals_the_env_mask():
 
 
 # networks --------------------------------------------------------------------------------
+@pytest.mark.parametrize("observation", ["central", "reported"])
 @pytest.mark.parametrize("cls", [RelationQNetwork, AttentionQNetwork])
-def test_set_networks_are_permutation_equivariant(cls):
+def test_set_networks_are_permutation_equivariant(cls, observation):
     p, s = _states(n=4)
     torch.manual_seed(0)
-    net = cls(p, 16).eval()
-    obs = torch.from_numpy(core.observation.central(s))
+    net = cls(p, 16, observation=observation).eval()
+    obs = torch.from_numpy(core.observation.learner_observation(observation)[0](s))
     perm = torch.randperm(p.K)
     with torch.no_grad():
         q, qp = net(obs), net(obs[:, perm])
     assert torch.allclose(qp[:, :-1], q[:, :-1][:, perm], atol=1e-5)
     assert torch.allclose(qp[:, -1], q[:, -1], atol=1e-5)
     assert q.shape == (4, p.n_actions) and torch.isfinite(q).all()
+
+
+def test_reported_observation_adds_the_reacted_flag():
+    """``observation: reported``: the paper's rows plus 1 for a yielding vehicle whose reaction
+    is over (it brakes), 0 otherwise, including a yielding one that still reacts."""
+    _p, states = _visited_states(steps=40)
+    seen = set()
+    for s in states:
+        obs = core.observation.central_reported(s)
+        assert obs.shape == (*s.x.shape, 7)
+        np.testing.assert_array_equal(obs[..., :6], core.observation.central(s))
+        want = s.real & ~s.departed & s.z & (s.reaction == 0)
+        np.testing.assert_array_equal(obs[..., 6], want.astype(np.float32))
+        yielding = s.real & ~s.departed & s.z
+        seen |= {bool(v) for v in want[yielding]}
+    assert seen == {False, True}  # both a reacting and a reacted yield were checked
+    with pytest.raises(ValueError, match="observation 'bogus' is invalid; valid: central"):
+        core.observation.learner_observation("bogus")
 
 
 def test_set_networks_handle_an_empty_road():
@@ -274,7 +293,7 @@ def test_shipped_recipe_loads_and_bad_values_name_the_key():
     ["network=attention", "explore=shield", "guide_start=0.5", "scenario=realistic"],
     ["network=mlp", "hidden=[16]", "explore=valid", "demo_policy=none", "demo_transitions=0",
      "demo_ratio=0", "pretrain_updates=0", "dagger_weight=0", "n_step=1"],
-    ["demo_policy=planner"],
+    ["demo_policy=planner", "observation=reported"],
 ])
 def test_smoke_run_trains_evaluates_and_loads_as_a_policy(tmp_path, extra):
     from dqjl_marl.train.policy import load_policy
@@ -290,11 +309,21 @@ def test_smoke_run_trains_evaluates_and_loads_as_a_policy(tmp_path, extra):
     assert isinstance(pol, QPolicy) and pol.name.startswith("best_dqfd@")
     # At evaluation the network acts alone: the policy is the masked argmax of its Q-values.
     _p, s = _states("realistic" if "scenario=realistic" in extra else "paper", n=8)
+    reported = "observation=reported" in extra
+    assert pol.model.observation == ("reported" if reported else "central")
+    obs = (core.observation.central_reported if reported else core.observation.central)(s)
     with torch.no_grad():
-        q = pol.model(torch.from_numpy(core.observation.central(s)))
+        q = pol.model(torch.from_numpy(obs))
     mask = torch.from_numpy(core.observation.action_mask(s))
     want = torch.where(mask, q, -torch.inf).argmax(1).numpy()
     assert np.array_equal(pol.actions(s), want)
+    if not extra:  # a run folder written before the observation key loads as it trained
+        cfg = run / "config.yaml"
+        cfg.write_text("".join(ln for ln in cfg.read_text().splitlines(keepends=True)
+                               if not ln.startswith("observation:")))
+        old = load_policy(run)
+        assert old.model.observation == "central"
+        assert np.array_equal(old.actions(s), want)
 
 
 @pytest.mark.parametrize("extra", [[], ["demo_policy=planner"]])

@@ -15,6 +15,7 @@ seed: 0                       # seeds env episode keys, demonstrations, explorat
 episodes: 500                 # budget: stop after this many finished training episodes
 num_envs: 32                  # batched environments stepped together
 network: relation             # relation (pairs of vehicle rows) | attention (Transformer over rows) | mlp (the paper's)
+observation: central          # rows the network reads: central (the paper's [x, y, v, z, b*, l]) | reported (+ the reacted flag a connected vehicle reports; docs/model.md §6)
 embed_dim: 64                 # width of the set networks' row codes
 hidden: [128, 256]            # hidden sizes of network: mlp
 n_step: 8                     # n-step targets (a yield pays off after the ~11.5-step reaction)
