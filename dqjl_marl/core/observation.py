@@ -57,8 +57,9 @@ now; 0: not instructed, or instructed and still reacting). It is what the planne
 
 
 def reacted(state: State) -> np.ndarray:
-    """``(B, K)`` bool: on-segment vehicles that yield and whose reaction is over (they brake)."""
-    return state.real & ~state.departed & state.z & (state.reaction == 0)
+    """``(B, K)`` bool: connected on-segment vehicles that yield and whose reaction is over (they
+    brake). An unconnected vehicle (``rho < 1``) reports nothing: 0."""
+    return state.real & state.connected & ~state.departed & state.z & (state.reaction == 0)
 
 
 def central_reported(state: State) -> np.ndarray:

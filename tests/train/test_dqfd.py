@@ -257,11 +257,14 @@ def test_reported_observation_adds_the_reacted_flag():
         obs = core.observation.central_reported(s)
         assert obs.shape == (*s.x.shape, 7)
         np.testing.assert_array_equal(obs[..., :6], core.observation.central(s))
-        want = s.real & ~s.departed & s.z & (s.reaction == 0)
+        want = s.real & s.connected & ~s.departed & s.z & (s.reaction == 0)
         np.testing.assert_array_equal(obs[..., 6], want.astype(np.float32))
         yielding = s.real & ~s.departed & s.z
         seen |= {bool(v) for v in want[yielding]}
     assert seen == {False, True}  # both a reacting and a reacted yield were checked
+    s = states[20]
+    cut = s.replace(connected=np.zeros_like(s.connected))  # rho < 1: nobody can report
+    assert not core.observation.central_reported(cut)[..., 6].any()
     with pytest.raises(ValueError, match="observation 'bogus' is invalid; valid: central"):
         core.observation.learner_observation("bogus")
 
