@@ -115,12 +115,20 @@ def train(observation: str, steps: int, files: list[str]) -> None:
     model = RelationQNetwork(p, 64, observation=observation)
     perm = torch.randperm(len(obs))
     val, tr = perm[: len(obs) // 10], perm[len(obs) // 10:]
+    print(f"{len(obs)} labels, {int((label != p.K).sum())} of them instruct", flush=True)
+    fit(model, obs, label, mask, val, tr, steps, 128, 1000)
+    score(model, f"observation {observation}", "paper_grid", 14)
+
+
+def fit(model, obs, label, mask, val, tr, steps: int, batch: int, every: int) -> None:
+    """Masked cross-entropy on the labels ``tr`` (Adam lr 1e-3, cosine decay, grad norm 10);
+    the accuracy on the held-out labels ``val`` every ``every`` steps and at the end."""
     opt = torch.optim.Adam(model.parameters(), lr=1e-3)
     sched = torch.optim.lr_scheduler.CosineAnnealingLR(opt, steps)
     g = torch.Generator().manual_seed(0)
-    print(f"{len(obs)} labels, {int((label != p.K).sum())} of them instruct", flush=True)
+    nobody = model.n_actions - 1
     for it in range(steps):
-        idx = tr[torch.randint(len(tr), (128,), generator=g)]
+        idx = tr[torch.randint(len(tr), (batch,), generator=g)]
         loss = torch.nn.functional.cross_entropy(masked_values(model(obs[idx]), mask[idx]),
                                                  label[idx])
         opt.zero_grad()
@@ -128,15 +136,15 @@ def train(observation: str, steps: int, files: list[str]) -> None:
         torch.nn.utils.clip_grad_norm_(model.parameters(), 10.0)
         opt.step()
         sched.step()
-        if (it + 1) % 1000 == 0:
+        if (it + 1) % every == 0 or it + 1 == steps:
             with torch.no_grad():
                 pred = torch.cat([masked_values(model(obs[c]), mask[c]).argmax(1)
                                   for c in val.split(4096)])
             ok = pred == label[val]
-            ins = label[val] != p.K
+            ins = label[val] != nobody
             print(f"step {it + 1}: held-out label accuracy {ok.float().mean():.3f}, on the "
                   f"instruct labels {ok[ins].float().mean():.3f}", flush=True)
-    score(model, f"observation {observation}", "paper_grid", 14)
+    model.eval()
 
 
 def score(model, label: str, suite_name: str, every: int) -> None:
@@ -172,25 +180,7 @@ def refit(steps: int, runs: list[str]) -> None:
     perm = torch.randperm(len(obs))
     val, tr = perm[: len(obs) // 20], perm[len(obs) // 20:]
     model = RelationQNetwork(p, 64)
-    opt = torch.optim.Adam(model.parameters(), lr=1e-3)
-    sched = torch.optim.lr_scheduler.CosineAnnealingLR(opt, steps)
-    g = torch.Generator().manual_seed(0)
-    for it in range(steps):
-        idx = tr[torch.randint(len(tr), (256,), generator=g)]
-        loss = torch.nn.functional.cross_entropy(masked_values(model(obs[idx]), mask[idx]),
-                                                 label[idx])
-        opt.zero_grad()
-        loss.backward()
-        torch.nn.utils.clip_grad_norm_(model.parameters(), 10.0)
-        opt.step()
-        sched.step()
-        if (it + 1) % 2000 == 0 or it + 1 == steps:
-            with torch.no_grad():
-                pred = torch.cat([masked_values(model(obs[c]), mask[c]).argmax(1)
-                                  for c in val.split(4096)])
-            print(f"step {it + 1}: held-out label accuracy "
-                  f"{(pred == label[val]).float().mean():.3f}", flush=True)
-    model.eval()
+    fit(model, obs, label, mask, val, tr, steps, 256, 2000)
     score(model, "refit", "paper_grid", 14)
     score(model, "refit", "heldout", 1)
 
