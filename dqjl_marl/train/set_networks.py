@@ -53,8 +53,7 @@ class _SetQBase(nn.Module):
         self.observation = observation
         n_features = learner_observation(observation)[1]
         # Flags after the 6 features (observation: reported) join each row's code as they are.
-        self.n_extra = n_features - CENTRAL_DIM
-        self.ROW_DIM = type(self).ROW_DIM + self.n_extra
+        self.ROW_DIM = type(self).ROW_DIM + n_features - CENTRAL_DIM
         self.register_buffer("scale", feature_scales(params, n_features))
         self.register_buffer("road_length", torch.tensor(float(params.road_length)))
         self.safety_gap = float(params.safety_gap)
