@@ -139,6 +139,7 @@ class DQfDConfig:
     target_update: int
     grad_clip: float | None
     demo_policy: Literal["safe_sequential", "planner", "none"]
+    teacher: Any
     demo_transitions: int
     demo_ratio: float
     demo_loss: Literal["margin", "ce"]
@@ -164,7 +165,7 @@ class DQfDConfig:
     out_dir: str
     progress: bool
 
-    LEGACY_DEFAULTS: ClassVar[dict[str, Any]] = {"observation": "central"}
+    LEGACY_DEFAULTS: ClassVar[dict[str, Any]] = {"observation": "central", "teacher": {}}
     """Keys added after the first runs, with the value those runs trained with (a run folder
     written before them loads, evaluates and resumes as trained)."""
 
@@ -180,6 +181,7 @@ class DQfDConfig:
         need(self.guide_steps >= 1, "guide_steps", ">= 1")
         need(self.demo_policy != "none" or self.guide_start == 0.0, "guide_start",
              "0 when demo_policy is none")
+        check_teacher(self.teacher, self.demo_policy)
 
 
 def is_dqfd_mapping(data: Any) -> bool:
@@ -211,19 +213,54 @@ collision (only under ``pullover_requires_gap``: on ``realistic`` the return alo
 pull-overs that block the EMV for good; docs/results_learning.md)."""
 
 
-def make_teacher(name: str, rng: np.random.Generator):
+def _teacher_options() -> tuple[str, ...]:
+    """The planner options a recipe's ``teacher`` may set (every constructor argument but
+    ``seed``: the rollouts draw from the run's ``teacher`` stream)."""
+    import inspect
+
+    from dqjl_marl.policies.planner import Planner
+
+    return tuple(n for n in inspect.signature(Planner).parameters if n != "seed")
+
+
+def check_teacher(value: Any, demo_policy: str) -> None:
+    """``teacher``: planner options on top of :data:`PLANNER_TEACHER` (``demo_policy: planner``
+    only; ``{}`` otherwise). Every value is checked by building the planner once."""
+    valid = _teacher_options()
+    if not isinstance(value, dict) or not all(isinstance(k, str) for k in value):
+        raise ConfigError(f"config key 'teacher' = {value!r} is invalid; valid: a mapping of "
+                          f"planner options ({', '.join(valid)}), e.g. {{collision_cost: 10000}}, "
+                          "or {}")
+    if value and demo_policy != "planner":
+        raise ConfigError(f"config key 'teacher' = {value!r} is invalid with demo_policy "
+                          f"{demo_policy!r}; valid: {{}} (the options are the planner's)")
+    bad = [k for k in value if k not in valid]
+    if bad:
+        raise ConfigError(f"config key 'teacher' has unknown planner option {bad[0]!r}; valid: "
+                          f"{', '.join(valid)}")
+    if value:
+        from dqjl_marl.policies.planner import Planner
+
+        try:
+            Planner(**{**PLANNER_TEACHER, **value})
+        except (TypeError, ValueError) as err:
+            raise ConfigError(f"config key 'teacher' = {value!r} is invalid: {err}") from None
+
+
+def make_teacher(name: str, rng: np.random.Generator, options: dict[str, Any] | None = None):
     """``(state, params) -> (B,)`` demonstrator actions of ``demo_policy`` ``name``.
 
     ``safe_sequential`` (and ``none``, whose labels are never used) is the pure function
     :func:`demonstrator_actions`; ``planner`` is the Monte Carlo planner with
-    :data:`PLANNER_TEACHER`, drawing its rollouts from ``rng`` (the run's ``teacher`` stream,
-    saved in checkpoints, so that a resumed run makes the same decisions).
+    :data:`PLANNER_TEACHER` updated by ``options`` (the recipe's ``teacher``), drawing its
+    rollouts from ``rng`` (the run's ``teacher`` stream, saved in checkpoints, so that a
+    resumed run makes the same decisions).
     """
     if name != "planner":
         return demonstrator_actions
     from dqjl_marl.policies.planner import Planner
 
-    planner = Planner(**PLANNER_TEACHER)
+    planner = Planner(**{**PLANNER_TEACHER, **(options or {})})
     planner.rng = rng
 
     def planner_actions(state: State, params: Params) -> np.ndarray:
@@ -320,7 +357,7 @@ class DQfDTrainer(cdqn.CentralDQNTrainer):
         # collector ---------------------------------------------------------------------------
         self.explore_rng = self.seeds.generator("explore")
         self.teacher_rng = self.seeds.generator("teacher")
-        self.teacher = make_teacher(cfg.demo_policy, self.teacher_rng)
+        self.teacher = make_teacher(cfg.demo_policy, self.teacher_rng, cfg.teacher)
         self._obs = None
 
         # counters (the names the shared loop, logger and checkpoint writer use) --------------

@@ -189,6 +189,28 @@ def test_planner_teacher_is_the_planner_as_one_scalar_action():
         s, _ = core.step(s, want, p)
 
 
+def test_teacher_options_reach_the_planner():
+    """``teacher`` (planner options on top of :data:`dqfd.PLANNER_TEACHER`): the planner built
+    from them decides; with ``none`` as its only candidate it never instructs, where the default
+    teacher does (``safe_sequential``'s first instruction at t = 0)."""
+    from dqjl_marl.policies.planner import Planner
+
+    p, s = _states(n=16)
+    default = dqfd.make_teacher("planner", np.random.default_rng(7))
+    assert (default(s, p) != p.K).any()
+    only_none = dqfd.make_teacher("planner", np.random.default_rng(7), {"candidates": ["none"]})
+    assert (only_none(s, p) == p.K).all()
+    # an option changes exactly that option: the same decisions as the planner built by hand
+    opts = {"collision_cost": 10000.0, "n_samples": 4}
+    teacher = dqfd.make_teacher("planner", np.random.default_rng(3), opts)
+    ref = Planner(**{**dqfd.PLANNER_TEACHER, **opts})
+    ref.rng = np.random.default_rng(3)
+    for _ in range(10):
+        want = ref(s, p)
+        assert np.array_equal(core.central_instructions(s, teacher(s, p)), want & ~s.done[:, None])
+        s, _ = core.step(s, want, p)
+
+
 def test_schedules_reach_zero_guidance():
     assert dqfd.linear(0.5, 0.0, 100, 0) == 0.5
     assert dqfd.linear(0.5, 0.0, 100, 50) == pytest.approx(0.25)
@@ -289,6 +311,18 @@ def test_shipped_recipe_loads_and_bad_values_name_the_key():
         load_config("best_central", {"explore": "bogus"})
     with pytest.raises(ConfigError, match="demo_ratio"):
         load_config("best_central", {"demo_policy": "none", "demo_transitions": 0})
+    # teacher: planner options, named and checked
+    cfg = load_config("distill_central", {"teacher": {"collision_cost": 10000}})
+    assert cfg.teacher == {"collision_cost": 10000}
+    with pytest.raises(ConfigError, match="'teacher' has unknown planner option 'bogus'; valid: "
+                                          "n_samples"):
+        load_config("distill_central", {"teacher": {"bogus": 1}})
+    with pytest.raises(ConfigError, match=r"'teacher' .*horizon = 0 is invalid"):
+        load_config("distill_central", {"teacher": {"horizon": 0}})
+    with pytest.raises(ConfigError, match=r"'teacher' .*with demo_policy 'safe_sequential'"):
+        load_config("best_central", {"teacher": {"horizon": 5}})
+    with pytest.raises(ConfigError, match="'teacher' = 3 is invalid; valid: a mapping"):
+        load_config("distill_central", {"teacher": 3})
 
 
 @pytest.mark.parametrize("extra", [
@@ -296,7 +330,7 @@ def test_shipped_recipe_loads_and_bad_values_name_the_key():
     ["network=attention", "explore=shield", "guide_start=0.5", "scenario=realistic"],
     ["network=mlp", "hidden=[16]", "explore=valid", "demo_policy=none", "demo_transitions=0",
      "demo_ratio=0", "pretrain_updates=0", "dagger_weight=0", "n_step=1"],
-    ["demo_policy=planner", "observation=reported"],
+    ["demo_policy=planner", "observation=reported", "teacher={n_samples: 4}"],
 ])
 def test_smoke_run_trains_evaluates_and_loads_as_a_policy(tmp_path, extra):
     from dqjl_marl.train.policy import load_policy
@@ -313,6 +347,7 @@ def test_smoke_run_trains_evaluates_and_loads_as_a_policy(tmp_path, extra):
     # At evaluation the network acts alone: the policy is the masked argmax of its Q-values.
     _p, s = _states("realistic" if "scenario=realistic" in extra else "paper", n=8)
     reported = "observation=reported" in extra
+    assert dqfd.load_run_config(run).teacher == ({"n_samples": 4} if reported else {})
     assert pol.model.observation == ("reported" if reported else "central")
     obs = (core.observation.central_reported if reported else core.observation.central)(s)
     with torch.no_grad():
@@ -320,12 +355,13 @@ def test_smoke_run_trains_evaluates_and_loads_as_a_policy(tmp_path, extra):
     mask = torch.from_numpy(core.observation.action_mask(s))
     want = torch.where(mask, q, -torch.inf).argmax(1).numpy()
     assert np.array_equal(pol.actions(s), want)
-    if not extra:  # a run folder written before the observation key loads as it trained
+    if not extra:  # a run folder written before the observation and teacher keys loads
         cfg = run / "config.yaml"
         cfg.write_text("".join(ln for ln in cfg.read_text().splitlines(keepends=True)
-                               if not ln.startswith("observation:")))
+                               if not ln.startswith(("observation:", "teacher:"))))
         old = load_policy(run)
         assert old.model.observation == "central"
+        assert dqfd.load_run_config(run).teacher == {}
         assert np.array_equal(old.actions(s), want)
 
 

@@ -25,6 +25,7 @@ updates_per_step: 1           # gradient steps after each batched env step
 target_update: 500            # hard target update every this many gradient steps
 grad_clip: 10.0               # max gradient norm, or null
 demo_policy: safe_sequential  # demonstrator: safe_sequential | planner (distill_central.yaml) | none (no demonstrations)
+teacher: {}                   # planner options of demo_policy planner (distill_central.yaml); {} otherwise
 demo_transitions: 50000       # transitions of demonstrator episodes kept in replay for good (0: none)
 demo_ratio: 0.25              # share of each batch drawn from the demonstrations
 demo_loss: ce                 # demonstration loss: ce (masked cross-entropy of the Q-values) | margin (DQfD's large margin)

@@ -31,6 +31,7 @@ updates_per_step: 4           # gradient steps after each batched env step (1: s
 target_update: 500            # hard target update every this many gradient steps
 grad_clip: 10.0               # max gradient norm, or null
 demo_policy: planner          # demonstrator: planner | safe_sequential | none (no demonstrations)
+teacher: {}                   # planner options on top of dqfd.PLANNER_TEACHER (demo_policy planner only), e.g. {collision_cost: 10000}
 demo_transitions: 20000       # transitions of demonstrator episodes kept in replay for good (0: none)
 demo_ratio: 0.25              # share of each batch drawn from the demonstrations
 demo_loss: ce                 # demonstration loss: ce (masked cross-entropy of the Q-values) | margin (DQfD's large margin)
