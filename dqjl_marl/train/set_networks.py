@@ -98,16 +98,18 @@ class RelationQNetwork(_SetQBase):
         r, e, p = self.ROW_DIM, embed_dim, pair_dim
         self.row_enc = _block(r, e)
         # The pair layer is linear in [row i, row j, gaps]: the row parts are computed once per
-        # row and broadcast, so only the 3 gap features cost K x K work before the ReLU.
+        # row and broadcast, so only the pair features cost K x K work before the ReLU.
         self.pair_i = nn.Linear(r, p)
         self.pair_j = nn.Linear(r, p, bias=False)
-        self.pair_g = nn.Linear(5, p, bias=False)
+        self.pair_g = nn.Linear(self.N_PAIR, p, bias=False)
         self.mix = nn.Sequential(_block(e + 2 * p, e), _block(e, e))
 
-    def encode(self, obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """``(N, K, 6)`` -> ``(N, K, E)`` row codes and the ``(N, K)`` on-segment mask."""
-        feats, active = self.rows(obs)
-        K = feats.shape[-2]
+    N_PAIR = 5
+    """Pair features of :meth:`pair_features` (a subclass that adds some sets this)."""
+
+    def pair_features(self, obs: torch.Tensor) -> torch.Tensor:
+        """``(N, K, 6)`` -> ``(N, K_i, K_j, N_PAIR)``: both bumper gaps (clamped, in units of
+        :data:`GAP_SCALE`), same lane, ``j`` entirely ahead of ``i``, entirely behind."""
         x, length, lane = obs[..., 0], obs[..., 5], obs[..., 1]
         # gap_ij: rear of j minus front of i (j ahead of i); gap_ji: rear of i minus front of j.
         gap_ij = (x.unsqueeze(1) - length.unsqueeze(1) - x.unsqueeze(2)) / GAP_SCALE
@@ -117,9 +119,15 @@ class RelationQNetwork(_SetQBase):
         # entirely ahead, entirely behind (else their spans overlap within d).
         d = self.safety_gap / GAP_SCALE
         ahead, behind = (gap_ij >= d).to(obs.dtype), (gap_ji >= d).to(obs.dtype)
-        g = torch.stack(
+        return torch.stack(
             [gap_ij.clamp(-10, 10), gap_ji.clamp(-10, 10), same, ahead, behind], dim=-1
         )
+
+    def encode(self, obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """``(N, K, 6)`` -> ``(N, K, E)`` row codes and the ``(N, K)`` on-segment mask."""
+        feats, active = self.rows(obs)
+        K = feats.shape[-2]
+        g = self.pair_features(obs)
         codes = torch.relu(
             self.pair_i(feats).unsqueeze(2) + self.pair_j(feats).unsqueeze(1) + self.pair_g(g)
         )  # (N, K_i, K_j, P)
