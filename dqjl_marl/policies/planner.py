@@ -197,6 +197,9 @@ class Planner(Policy):
         self.decisions = 0
         """Decisions made by rollouts (rows x steps; for compute-per-decision reports)."""
         self.rollout_steps = 0
+        self.last_hits: np.ndarray | None = None
+        """Collision indicators ``(rows, candidates, samples)`` of the last batch of rollouts
+        (read by the research probe scripts/distill_probe.py ``collect_risk``)."""
 
     def reset(self, state: State, params: Params, seed: int | None = None) -> None:
         self.rng = np.random.default_rng(self.seed if seed is None else seed)
@@ -302,7 +305,8 @@ class Planner(Policy):
         # Lane-0 part of the return (frozen after a collision) + the collision cost at the
         # estimated collision probability.
         base = (lane0 + self.emv_weight * emv).reshape(R, C, M).mean(axis=2)
-        k = hit.reshape(R, C, M).sum(axis=2)
+        self.last_hits = hit.reshape(R, C, M)
+        k = self.last_hits.sum(axis=2)
         a = np.asarray(prior, dtype=float)[None, :]
         score = base + cost * (k + a) / (M + 2 * a)
         per_sample = (lane0 + self.emv_weight * emv + cost * hit).reshape(R, C, M)

@@ -73,6 +73,19 @@ def test_planner_uses_fresh_keys_and_hides_reactions(paper):
                                                                "departed", "emv_x", "emv_v")})
 
 
+def test_planner_last_hits_are_the_collisions_its_scores_charge(paper):
+    """``last_hits`` (read by the research probes) marks exactly the rollouts the score charges
+    a collision for; "nobody, then safe_sequential" never collides under ``paper``."""
+    state = core.sample(paper, core.keys_from_seeds(np.arange(4) + 21), n=14, v_b=5.0)
+    planner = Planner(n_samples=16, horizon=40, candidates="none|siren", collision_cost=1e7,
+                      seed=2)
+    cands = np.stack([np.zeros((4, paper.K), bool), make_policy("all_now")(state, paper)])
+    _, per_sample = planner._scores(state, paper, cands, np.arange(4), 16, np.zeros(2))
+    assert planner.last_hits.shape == (4, 2, 16)
+    np.testing.assert_array_equal(planner.last_hits, per_sample < -1e6)
+    assert not planner.last_hits[:, 0].any() and planner.last_hits[:, 1].any()
+
+
 def test_planner_beats_none_on_return(paper):
     state = core.sample(paper, core.keys_from_seeds(np.arange(4) + 77), n=8, v_b=5.0)
     _, m_none, _ = rollout(paper, make_policy("none"), state)
