@@ -126,16 +126,23 @@ class RelationQNetwork(_SetQBase):
     def encode(self, obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """``(N, K, 6)`` -> ``(N, K, E)`` row codes and the ``(N, K)`` on-segment mask."""
         feats, active = self.rows(obs)
-        K = feats.shape[-2]
         g = self.pair_features(obs)
         codes = torch.relu(
             self.pair_i(feats).unsqueeze(2) + self.pair_j(feats).unsqueeze(1) + self.pair_g(g)
         )  # (N, K_i, K_j, P)
-        other = active.unsqueeze(1) & ~torch.eye(K, dtype=torch.bool, device=obs.device)
+        mean, mx = self.pool(codes, active)
+        return self.mix(torch.cat([self.row_enc(feats), mean, mx], dim=-1)), active
+
+    @staticmethod
+    def pool(codes: torch.Tensor, active: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Mean and max of the ``(N, K_i, K_j, P)`` pair codes (``>= 0``) over the other
+        on-segment vehicles ``j``."""
+        K = codes.shape[1]
+        other = active.unsqueeze(1) & ~torch.eye(K, dtype=torch.bool, device=codes.device)
         w = other.to(codes.dtype).unsqueeze(-1)
         mean = (codes * w).sum(2) / w.sum(2).clamp(min=1.0)
         mx = (codes * w).amax(2)  # codes >= 0, so masked entries (0) never win over a real one
-        return self.mix(torch.cat([self.row_enc(feats), mean, mx], dim=-1)), active
+        return mean, mx
 
     def forward(self, obs: torch.Tensor) -> torch.Tensor:
         """``(..., K, 6)`` observation -> ``(..., K + 1)`` action values."""
