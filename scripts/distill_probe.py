@@ -11,13 +11,32 @@ reported) trained with the masked cross-entropy on the labels (batch 128, Adam l
 cosine decay, 10% of the labels held out), then the greedy network alone scored on every 14th
 ``paper_grid`` scenario (120) against siren, like ``scripts/policy_probe.py``.
 
-``refit STEPS RUN ...``: the same network (``central``) trained from scratch on every
+``refit STEPS NET EMBED PAIR RUN ...``: a relation network (``central``; ``NET`` ``relation``,
+the recipes' network, ``kinematic``, the same with :class:`KinematicRelation`'s predicted
+gaps among its pair features, or ``twohop``, :class:`TwoHopRelation`'s two rounds over
+pairs; row codes ``EMBED`` wide, pair codes ``PAIR``; the recipes' network is 64 and 32)
+trained from scratch on every
 planner-labelled state stored in the runs' ``last`` checkpoints (their replay and
 demonstrations: the DAgger states of ``distill_central`` runs), batch 256, 5% held out; scored
-on the 120 scenarios and on the 500 ``heldout`` scenarios (the training distribution).
+on the 120 scenarios and on the 500 ``heldout`` scenarios (the training distribution). Besides
+the accuracy it counts, on the training and the held-out labels, the states in which the
+network pulls the rearmost instructable lane-0 vehicle over (the planner's ``next``) where
+the label says nobody.
 
 ``bias RUN[:CHECKPOINT] DELTA ...``: a run's network with ``DELTA`` added to its "nobody"
 output (a shifted decision threshold), scored on the 500 ``heldout`` scenarios.
+
+``collect_risk SEED STEPS OUT.npz``: as ``collect``, and for every state in which the teacher
+ran rollouts, the number of its rollouts per candidate action and how many of them collided
+(:attr:`Planner.last_hits`; the first round's 8 samples, and the check's 256 where it ran).
+
+``risk STEPS FILE.npz ...``: two relation networks trained on those files: one with the
+masked cross-entropy on the teacher's labels (as ``train``), one that regresses each
+labelled action's collision share (binary cross-entropy with logits, weighted by the number
+of rollouts). Prints how well the second ranks the held-out actions (AUC of "risk >= 0.2"
+against "risk < 0.05"), then scores the first alone and the first with every action whose
+predicted risk exceeds ``tau`` (0.05, 0.2) masked, on the 120 and the 500 ``heldout``
+scenarios.
 
 ``agree SEED STEPS``: the teacher's own consistency: along teacher-driven episodes (as
 ``collect``) every state is labelled twice more by planners with other rollout streams;
@@ -27,7 +46,10 @@ prints how often the labels agree, overall and where one of them instructs.
     python scripts/distill_probe.py collect 1 800 labels_1.npz
     python scripts/distill_probe.py collect 2 700 labels_2.npz
     python scripts/distill_probe.py train reported 4000 labels_1.npz labels_2.npz
-    python scripts/distill_probe.py refit 6000 RUN_A RUN_B RUN_C
+    python scripts/distill_probe.py collect_risk 11 400 risk_11.npz
+    python scripts/distill_probe.py collect_risk 12 400 risk_12.npz
+    python scripts/distill_probe.py risk 4000 risk_11.npz risk_12.npz
+    python scripts/distill_probe.py refit 6000 relation 64 32 RUN_A RUN_B RUN_C
     python scripts/distill_probe.py bias RUN 0 0.5 1 2
 """
 
@@ -42,12 +64,13 @@ import torch
 
 from dqjl_marl import core
 from dqjl_marl.policies import rollout
+from dqjl_marl.policies.rules import to_central_action
 from dqjl_marl.suites import load_suite
 from dqjl_marl.train import dqfd
 from dqjl_marl.train.dqfd_learner import _valid_mask
 from dqjl_marl.train.qpolicy import QPolicy
 from dqjl_marl.train.resolve import resolve_policy
-from dqjl_marl.train.set_networks import RelationQNetwork
+from dqjl_marl.train.set_networks import GAP_SCALE, RelationQNetwork, _block
 from dqjl_marl.train.updaters import masked_values
 
 B = 32
@@ -75,6 +98,128 @@ def collect(seed: int, steps: int, out: str) -> None:
         if (it + 1) % 100 == 0 or it + 1 == steps:
             np.savez(out, **{k: np.concatenate(v) for k, v in rows.items()})
             print(f"{it + 1} steps ({time.perf_counter() - t0:.0f} s)", flush=True)
+
+
+class _Recorder:
+    """Wraps the teacher's planner: after each call, the per-action rollout and collision
+    counts ``(B, K + 1)`` of the rows it planned."""
+
+    def __init__(self, seed: int) -> None:
+        from dqjl_marl.policies.planner import Planner
+
+        self.planner = Planner(**dqfd.PLANNER_TEACHER)
+        self.planner.rng = np.random.default_rng(seed)
+        calls = []
+        inner = self.planner._scores
+
+        def scores(state, params, cands, rows, M, prior):
+            out = inner(state, params, cands, rows, M, prior)
+            calls.append((rows, cands, self.planner.last_hits))
+            return out
+
+        self.planner._scores = scores
+        self.calls = calls
+
+    def __call__(self, s, p):
+        self.calls.clear()
+        instr = self.planner(s, p)
+        B = s.batch_size
+        n = np.zeros((B, p.K + 1))
+        k = np.zeros((B, p.K + 1))
+        for rows, cands, hits in self.calls:
+            for c in range(cands.shape[0]):
+                full = np.zeros((B, p.K), dtype=bool)
+                full[rows] = cands[c]
+                a = to_central_action(s, full)[rows]
+                n[rows, a] += hits.shape[2]
+                k[rows, a] += hits[:, c].sum(axis=1)
+        return to_central_action(s, instr), n, k
+
+
+def collect_risk(seed: int, steps: int, out: str) -> None:
+    p = core.load_preset("realistic")
+    rng = np.random.default_rng(seed)
+    teacher = _Recorder(seed + 1000)
+    s = core.sample(p, core.keys_from_generator(rng, B))
+    rows: dict[str, list] = {"obs": [], "action": [], "mask": [], "n": [], "k": []}
+    t0 = time.perf_counter()
+    for it in range(steps):
+        mask = core.observation.action_mask(s)
+        a, n, k = teacher(s, p)
+        live = ~s.done
+        for key, v in (("obs", core.observation.central(s)), ("action", a), ("mask", mask),
+                       ("n", n), ("k", k)):
+            rows[key].append(v[live])
+        explore = rng.random(B) < 0.15
+        if explore.any():
+            a = np.where(explore, dqfd.exploratory_actions("candidates", s, p, mask, rng), a)
+        s, _ = core.step(s, core.central_instructions(s, a), p)
+        if s.done.any():
+            s = core.where(s.done, core.sample(p, core.keys_from_generator(rng, B)), s)
+        if (it + 1) % 50 == 0 or it + 1 == steps:
+            np.savez(out, **{key: np.concatenate(v) for key, v in rows.items()})
+            print(f"{it + 1} steps ({time.perf_counter() - t0:.0f} s)", flush=True)
+
+
+class _RiskVeto(torch.nn.Module):
+    """A policy network whose actions with a predicted collision risk above ``tau`` are masked
+    (nobody never is): both parts are learned networks, nothing else decides."""
+
+    def __init__(self, policy: torch.nn.Module, risk: torch.nn.Module, tau: float) -> None:
+        super().__init__()
+        self.policy, self.risk, self.tau = policy, risk, tau
+        self.n_slots = policy.n_slots
+        self.observation = "central"
+
+    def forward(self, obs: torch.Tensor) -> torch.Tensor:
+        q = self.policy(obs)
+        veto = torch.sigmoid(self.risk(obs)) > self.tau
+        veto[..., -1] = False
+        return torch.where(veto, torch.full_like(q, -1e9), q)
+
+
+def risk(steps: int, files: list[str]) -> None:
+    torch.set_num_threads(1)
+    data = [np.load(f) for f in files]
+    obs = torch.from_numpy(np.concatenate([d["obs"] for d in data]))
+    label = torch.from_numpy(np.concatenate([d["action"] for d in data])).long()
+    mask = torch.from_numpy(np.concatenate([d["mask"] for d in data]))
+    n = torch.from_numpy(np.concatenate([d["n"] for d in data])).float()
+    k = torch.from_numpy(np.concatenate([d["k"] for d in data])).float()
+    p = core.load_preset("realistic")
+    torch.manual_seed(0)
+    perm = torch.randperm(len(obs))
+    val, tr = perm[: len(obs) // 10], perm[len(obs) // 10:]
+    print(f"{len(obs)} states, {int((n > 0).any(1).sum())} with rollouts", flush=True)
+    policy = RelationQNetwork(p, 64)
+    fit(policy, obs, label, mask, val, tr, steps, 128, 2000)
+    risk_net = RelationQNetwork(p, 64)
+    opt = torch.optim.Adam(risk_net.parameters(), lr=1e-3)
+    sched = torch.optim.lr_scheduler.CosineAnnealingLR(opt, steps)
+    g = torch.Generator().manual_seed(1)
+    share = k / n.clamp(min=1)
+    tr_r = tr[(n[tr] > 0).any(1)]
+    for _ in range(steps):
+        idx = tr_r[torch.randint(len(tr_r), (256,), generator=g)]
+        loss = torch.nn.functional.binary_cross_entropy_with_logits(
+            risk_net(obs[idx]), share[idx], weight=n[idx], reduction="sum") / n[idx].sum()
+        opt.zero_grad()
+        loss.backward()
+        torch.nn.utils.clip_grad_norm_(risk_net.parameters(), 10.0)
+        opt.step()
+        sched.step()
+    risk_net.eval()
+    with torch.no_grad():
+        pred = torch.sigmoid(risk_net(obs[val]))
+    sv, nv = share[val], n[val]
+    hi, lo = pred[(nv > 0) & (sv >= 0.2)], pred[(nv > 0) & (sv < 0.05)]
+    auc = (hi[:, None] > lo[None, :]).float().mean().item() if len(hi) and len(lo) else float("nan")
+    print(f"risk network, held-out actions: {len(hi)} with risk >= 0.2, {len(lo)} below 0.05; "
+          f"AUC {auc:.3f}", flush=True)
+    for suite_name, every in (("paper_grid", 14), ("heldout", 1)):
+        score(policy, "policy alone", suite_name, every)
+        for tau in (0.05, 0.2):
+            score(_RiskVeto(policy, risk_net, tau), f"policy, risk veto {tau}", suite_name, every)
 
 
 def agree(seed: int, steps: int) -> None:
@@ -162,7 +307,67 @@ def score(model, label: str, suite_name: str, every: int) -> None:
           flush=True)
 
 
-def refit(steps: int, runs: list[str]) -> None:
+class KinematicRelation(RelationQNetwork):
+    """The relation network with three more pair features: the bumper gap from ``j``'s front to
+    ``i``'s rear predicted for the moment ``i`` would stop if instructed now, after a reaction
+    of ``T`` = 0.6, 2.3 or 5.3 s (about the 25%, 63% and 90% points of the geometric reaction)
+    and braking at its nominal ``b*``, with ``j`` keeping its speed; in units of 4 m, clamped
+    to +-10. Small and positive: ``j`` arrives right behind the spot where ``i`` stops."""
+
+    N_PAIR = RelationQNetwork.N_PAIR + 3
+    REACTIONS = (0.6, 2.3, 5.3)
+
+    def pair_features(self, obs: torch.Tensor) -> torch.Tensor:
+        g = super().pair_features(obs)
+        x, v, b, length = obs[..., 0], obs[..., 2], obs[..., 4].clamp(min=0.5), obs[..., 5]
+        brake = v / b  # seconds of braking
+        out = []
+        for t in self.REACTIONS:
+            rear_i = x + v * t + v * brake / 2 - length  # (N, K_i): i's rear where it stops
+            x_j = x.unsqueeze(1) + v.unsqueeze(1) * (t + brake).unsqueeze(2)  # (N, K_i, K_j)
+            out.append(((rear_i.unsqueeze(2) - x_j) / (2 * GAP_SCALE)).clamp(-10, 10))
+        return torch.cat([g, torch.stack(out, dim=-1)], dim=-1)
+
+
+class TwoHopRelation(RelationQNetwork):
+    """The relation network with a second round over the pairs: the pair layer applied again
+    to the first round's row codes (and the same pair features), pooled, mixed and added to the
+    codes, so that row ``i``'s code sees what row ``j``'s code saw of the others (e.g. the
+    vehicles behind the lane-1 vehicle behind ``i``)."""
+
+    def __init__(self, params, embed_dim: int = 64, pair_dim: int = 32) -> None:
+        super().__init__(params, embed_dim, pair_dim)
+        e, p = embed_dim, pair_dim
+        self.pair_i2 = torch.nn.Linear(e, p)
+        self.pair_j2 = torch.nn.Linear(e, p, bias=False)
+        self.pair_g2 = torch.nn.Linear(self.N_PAIR, p, bias=False)
+        self.mix2 = torch.nn.Sequential(_block(e + 2 * p, e), _block(e, e))
+
+    def encode(self, obs: torch.Tensor):
+        emb, active = super().encode(obs)
+        g = self.pair_features(obs)
+        codes = torch.relu(self.pair_i2(emb).unsqueeze(2) + self.pair_j2(emb).unsqueeze(1)
+                           + self.pair_g2(g))
+        mean, mx = self.pool(codes, active)
+        return emb + self.mix2(torch.cat([emb, mean, mx], dim=-1)), active
+
+
+def wrong_pullovers(model, obs, label, mask, idx) -> tuple[int, int]:
+    """``(n, m)``: of the states ``idx``, ``m`` are labelled nobody, and in ``n`` of them the
+    network's greedy action is the rearmost instructable lane-0 vehicle."""
+    K = model.n_slots
+    with torch.no_grad():
+        pred = torch.cat([masked_values(model(obs[c]), mask[c]).argmax(1)
+                          for c in idx.split(4096)])
+    o, m = obs[idx], mask[idx]
+    cand = m[:, :K] & (o[..., 1] == 0)
+    nxt = torch.where(cand, o[..., 0], torch.full_like(o[..., 0], torch.inf)).argmin(1)
+    nobody = label[idx] == K
+    n = int((nobody & cand.any(1) & (pred == nxt)).sum())
+    return n, int(nobody.sum())
+
+
+def refit(steps: int, net: str, embed: int, pair: int, runs: list[str]) -> None:
     torch.set_num_threads(1)
     obs_l, lab_l = [], []
     for r in runs:
@@ -179,10 +384,15 @@ def refit(steps: int, runs: list[str]) -> None:
     torch.manual_seed(0)
     perm = torch.randperm(len(obs))
     val, tr = perm[: len(obs) // 20], perm[len(obs) // 20:]
-    model = RelationQNetwork(p, 64)
+    nets = {"relation": RelationQNetwork, "kinematic": KinematicRelation,
+            "twohop": TwoHopRelation}
+    model = nets[net](p, embed, pair)
     fit(model, obs, label, mask, val, tr, steps, 256, 2000)
-    score(model, "refit", "paper_grid", 14)
-    score(model, "refit", "heldout", 1)
+    for name, idx in (("training", tr), ("held-out", val)):
+        n, m = wrong_pullovers(model, obs, label, mask, idx)
+        print(f"{name} labels: 'next' pulled over in {n} of the {m} states labelled nobody")
+    score(model, f"refit {net} {embed}/{pair}", "paper_grid", 14)
+    score(model, f"refit {net} {embed}/{pair}", "heldout", 1)
 
 
 class _NobodyBias(torch.nn.Module):
@@ -212,12 +422,16 @@ if __name__ == "__main__":
     cmd = sys.argv[1] if len(sys.argv) > 1 else ""
     if cmd == "collect":
         collect(int(sys.argv[2]), int(sys.argv[3]), sys.argv[4])
+    elif cmd == "collect_risk":
+        collect_risk(int(sys.argv[2]), int(sys.argv[3]), sys.argv[4])
+    elif cmd == "risk":
+        risk(int(sys.argv[2]), sys.argv[3:])
     elif cmd == "agree":
         agree(int(sys.argv[2]), int(sys.argv[3]))
     elif cmd == "train":
         train(sys.argv[2], int(sys.argv[3]), sys.argv[4:])
     elif cmd == "refit":
-        refit(int(sys.argv[2]), sys.argv[3:])
+        refit(int(sys.argv[2]), sys.argv[3], int(sys.argv[4]), int(sys.argv[5]), sys.argv[6:])
     elif cmd == "bias":
         bias(sys.argv[2], [float(x) for x in sys.argv[3:]])
     else:
