@@ -5,8 +5,9 @@
 # training step, so a run takes ~30-60 min on the 2-core machine (best_central: <= 10).
 # Experimental, not yet reliable: its best run so far (seed 0, these settings) collides in
 # 1.7-5% of held-out episodes; the network issues the teacher's pipelined pull-overs where the
-# teacher would wait, and observation=reported made it worse (docs/results_learning.md,
-# research log, "Session 6: a stronger teacher" and "Session 7").
+# teacher would wait, and neither observation=reported nor a more cautious teacher
+# (teacher={collision_cost: 10000}) removed that (docs/results_learning.md, research log,
+# "Session 6: a stronger teacher", "Session 7" and "Session 8").
 # `dqjl train --config distill_central [scenario=paper] [seed=1] [key=value ...]`. Every key is required.
 recipe: distill               # recipe name in tables and figures
 algorithm: dqfd               # the learning-recipe trainer (dqjl_marl/train/dqfd.py)
