@@ -89,15 +89,27 @@ def collect(seed: int, steps: int, out: str) -> None:
         for k, v in (("obs", core.observation.central(s)),
                      ("reacted", core.observation.reacted(s)), ("action", a), ("mask", mask)):
             rows[k].append(v)
-        explore = rng.random(B) < 0.15
-        if explore.any():
-            a = np.where(explore, dqfd.exploratory_actions("candidates", s, p, mask, rng), a)
-        s, _ = core.step(s, core.central_instructions(s, a), p)
-        if s.done.any():
-            s = core.where(s.done, core.sample(p, core.keys_from_generator(rng, B)), s)
-        if (it + 1) % 100 == 0 or it + 1 == steps:
-            np.savez(out, **{k: np.concatenate(v) for k, v in rows.items()})
-            print(f"{it + 1} steps ({time.perf_counter() - t0:.0f} s)", flush=True)
+        s = advance(s, a, p, mask, rng)
+        save(out, rows, it, steps, 100, t0)
+
+
+def advance(s, a, p, mask, rng):
+    """One batched step of a teacher-driven collection: 15% of the actions replaced by
+    exploratory ones (``candidates`` set), finished rows refilled with fresh episodes."""
+    explore = rng.random(B) < 0.15
+    if explore.any():
+        a = np.where(explore, dqfd.exploratory_actions("candidates", s, p, mask, rng), a)
+    s, _ = core.step(s, core.central_instructions(s, a), p)
+    if s.done.any():
+        s = core.where(s.done, core.sample(p, core.keys_from_generator(rng, B)), s)
+    return s
+
+
+def save(out: str, rows: dict, it: int, steps: int, every: int, t0: float) -> None:
+    """Write what a collection has every ``every`` steps and at its end."""
+    if (it + 1) % every == 0 or it + 1 == steps:
+        np.savez(out, **{k: np.concatenate(v) for k, v in rows.items()})
+        print(f"{it + 1} steps ({time.perf_counter() - t0:.0f} s)", flush=True)
 
 
 class _Recorder:
@@ -150,15 +162,8 @@ def collect_risk(seed: int, steps: int, out: str) -> None:
         for key, v in (("obs", core.observation.central(s)), ("action", a), ("mask", mask),
                        ("n", n), ("k", k)):
             rows[key].append(v[live])
-        explore = rng.random(B) < 0.15
-        if explore.any():
-            a = np.where(explore, dqfd.exploratory_actions("candidates", s, p, mask, rng), a)
-        s, _ = core.step(s, core.central_instructions(s, a), p)
-        if s.done.any():
-            s = core.where(s.done, core.sample(p, core.keys_from_generator(rng, B)), s)
-        if (it + 1) % 50 == 0 or it + 1 == steps:
-            np.savez(out, **{key: np.concatenate(v) for key, v in rows.items()})
-            print(f"{it + 1} steps ({time.perf_counter() - t0:.0f} s)", flush=True)
+        s = advance(s, a, p, mask, rng)
+        save(out, rows, it, steps, 50, t0)
 
 
 class _RiskVeto(torch.nn.Module):
