@@ -85,7 +85,7 @@ def bin_of(r: float) -> str:
 def make_judge():
     from dqjl_marl.policies.planner import Planner
 
-    return Planner(**{**dqfd.PLANNER_TEACHER, "collision_cost": 1e7}, seed=1)
+    return Planner(**dqfd.PLANNER_TEACHER, seed=1)
 
 
 def risks(planner, st, p, a: int) -> tuple[float, float]:
@@ -93,8 +93,8 @@ def risks(planner, st, p, a: int) -> tuple[float, float]:
     one-row state ``st``, on common random numbers."""
     cands = np.zeros((2, 1, p.K), dtype=bool)
     cands[1, 0, a] = True
-    _, per_sample = planner._scores(st, p, cands, np.array([0]), RISK_SAMPLES, np.zeros(2))
-    hit = per_sample[0] < -1e6  # the planner's collision cost is set to 1e7 below
+    planner._scores(st, p, cands, np.array([0]), RISK_SAMPLES, np.zeros(2))
+    hit = planner.last_hits[0]
     return float(hit[1].mean()), float(hit[0].mean())
 
 
