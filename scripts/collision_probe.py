@@ -20,7 +20,13 @@ pull-over it issues, its risk and that gap; and how often the teacher pulls over
 vehicle is within ``BEHIND`` metres.
 
     python scripts/collision_probe.py realistic heldout 500 RUN[:last]
+``rate PRESET SUITE N RUN[:CHECKPOINT]``: along the run's greedy episodes, how many states have
+a moving, uninstructed lane-1 vehicle within ``BEHIND`` metres behind the rearmost
+instructable lane-0 vehicle, and in how many of them the network pulls that vehicle over
+(where it is not ``safe_sequential``'s action).
+
     python scripts/collision_probe.py teacher 5 150
+    python scripts/collision_probe.py rate realistic heldout 500 RUN
 """
 
 from __future__ import annotations
@@ -179,8 +185,34 @@ def teacher_pullovers(seed: int, steps: int) -> None:
         print(f"  {k}: {v}")
 
 
+def rate(preset: str, suite_name: str, n: int, spec: str) -> None:
+    p = core.load_preset(preset)
+    suite = load_suite(suite_name)
+    s = suite.build(np.arange(min(n, len(suite))), params=p)
+    run, _, ckpt = spec.partition(":")
+    pol = load_policy(Path(run), ckpt or "best")
+    pol.reset(s, p, seed=0)
+    offered = taken = total = 0
+    while not s.done.all():
+        a = pol.actions(s)
+        nxt = dqfd.next_lane0_actions(s)
+        safe = dqfd.demonstrator_actions(s, p)
+        for b in np.nonzero(~s.done & (nxt != p.K))[0]:
+            near = moving_behind(s, b, int(nxt[b]))
+            pulls = bool(a[b] == nxt[b] and a[b] != safe[b])
+            offered += near
+            taken += near and pulls
+            total += pulls
+        s, _ = core.step(s, core.central_instructions(s, a), p)
+    print(f"states with a moving lane-1 vehicle behind the next lane-0 one: {offered}; pulled "
+          f"over there: {taken} ({100 * taken / max(offered, 1):.1f}%); such pull-overs in "
+          f"all: {total}")
+
+
 if __name__ == "__main__":
-    if sys.argv[1] == "teacher":
+    if sys.argv[1] == "rate":
+        rate(sys.argv[2], sys.argv[3], int(sys.argv[4]), sys.argv[5])
+    elif sys.argv[1] == "teacher":
         teacher_pullovers(int(sys.argv[2]), int(sys.argv[3]))
     else:
         main(sys.argv[1], sys.argv[2], int(sys.argv[3]), sys.argv[4])

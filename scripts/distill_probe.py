@@ -38,6 +38,11 @@ against "risk < 0.05"), then scores the first alone and the first with every act
 predicted risk exceeds ``tau`` (0.05, 0.2) masked, on the 120 and the 500 ``heldout``
 scenarios.
 
+``fitcheck RUN``: how a run's ``last`` network fits its own stored labels (replay and
+demonstrations, rows on the road only): accuracy, the states labelled nobody in which it pulls
+the rearmost instructable lane-0 vehicle over, and the teacher's pull-overs of that vehicle
+it misses.
+
 ``agree SEED STEPS``: the teacher's own consistency: along teacher-driven episodes (as
 ``collect``) every state is labelled twice more by planners with other rollout streams;
 prints how often the labels agree, overall and where one of them instructs.
@@ -51,6 +56,7 @@ prints how often the labels agree, overall and where one of them instructs.
     python scripts/distill_probe.py risk 4000 risk_11.npz risk_12.npz
     python scripts/distill_probe.py refit 6000 relation 64 32 RUN_A RUN_B RUN_C
     python scripts/distill_probe.py bias RUN 0 0.5 1 2
+    python scripts/distill_probe.py fitcheck RUN
 """
 
 from __future__ import annotations
@@ -400,6 +406,32 @@ def refit(steps: int, net: str, embed: int, pair: int, runs: list[str]) -> None:
     score(model, f"refit {net} {embed}/{pair}", "heldout", 1)
 
 
+def fitcheck(run: str) -> None:
+    torch.set_num_threads(1)
+    model = dqfd.load_model(Path(run), "last")[0]
+    data = torch.load(Path(run) / "checkpoints" / "last.pt", weights_only=False)
+    K = model.n_slots
+    for key in ("buffer", "demos"):
+        buf = data[key]
+        n = int(buf["filled"])
+        obs = buf["obs"][:n].reshape(-1, *buf["obs"].shape[2:])
+        label = buf["expert"][:n].reshape(-1)
+        live = obs.abs().sum((-1, -2)) > 0
+        obs, label = obs[live], label[live]
+        mask = _valid_mask(obs)
+        idx = torch.arange(len(obs))
+        with torch.no_grad():
+            pred = torch.cat([masked_values(model(obs[c]), mask[c]).argmax(1)
+                              for c in idx.split(4096)])
+        wrong, nobody = wrong_pullovers(model, obs, label, mask, idx)
+        cand = mask[:, :K] & (obs[..., 1] == 0)
+        nxt = torch.where(cand, obs[..., 0], torch.full_like(obs[..., 0], torch.inf)).argmin(1)
+        missed = int(((label == nxt) & cand.any(1) & (pred != label)).sum())
+        print(f"{key}: {len(label)} states, accuracy {(pred == label).float().mean():.4f}; "
+              f"'next' pulled over in {wrong} of the {nobody} labelled nobody; the teacher's "
+              f"'next' missed in {missed}", flush=True)
+
+
 class _NobodyBias(torch.nn.Module):
     """A network with ``delta`` added to its last ("nobody") output."""
 
@@ -437,6 +469,8 @@ if __name__ == "__main__":
         train(sys.argv[2], int(sys.argv[3]), sys.argv[4:])
     elif cmd == "refit":
         refit(int(sys.argv[2]), sys.argv[3], int(sys.argv[4]), int(sys.argv[5]), sys.argv[6:])
+    elif cmd == "fitcheck":
+        fitcheck(sys.argv[2])
     elif cmd == "bias":
         bias(sys.argv[2], [float(x) for x in sys.argv[3:]])
     else:
