@@ -104,13 +104,20 @@ def risks(planner, st, p, a: int) -> tuple[float, float]:
     return float(hit[1].mean()), float(hit[0].mean())
 
 
-def main(preset: str, suite_name: str, n: int, spec: str) -> None:
+def episodes(preset: str, suite_name: str, n: int, spec: str):
+    """The preset's params, the first ``n`` scenarios of a suite and the run's greedy policy,
+    reset with seed 0."""
     p = core.load_preset(preset)
     suite = load_suite(suite_name)
     s = suite.build(np.arange(min(n, len(suite))), params=p)
     run, _, ckpt = spec.partition(":")
     pol = load_policy(Path(run), ckpt or "best")
     pol.reset(s, p, seed=0)
+    return p, s, pol
+
+
+def main(preset: str, suite_name: str, n: int, spec: str) -> None:
+    p, s, pol = episodes(preset, suite_name, n, spec)
     K = p.K
     states, actions, hit_at = [], [], np.full(s.batch_size, -1)
     t = 0
@@ -186,12 +193,7 @@ def teacher_pullovers(seed: int, steps: int) -> None:
 
 
 def rate(preset: str, suite_name: str, n: int, spec: str) -> None:
-    p = core.load_preset(preset)
-    suite = load_suite(suite_name)
-    s = suite.build(np.arange(min(n, len(suite))), params=p)
-    run, _, ckpt = spec.partition(":")
-    pol = load_policy(Path(run), ckpt or "best")
-    pol.reset(s, p, seed=0)
+    p, s, pol = episodes(preset, suite_name, n, spec)
     offered = taken = total = 0
     while not s.done.all():
         a = pol.actions(s)

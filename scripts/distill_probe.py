@@ -293,9 +293,7 @@ def fit(model, obs, label, mask, val, tr, steps: int, batch: int, every: int) ->
         opt.step()
         sched.step()
         if (it + 1) % every == 0 or it + 1 == steps:
-            with torch.no_grad():
-                pred = torch.cat([masked_values(model(obs[c]), mask[c]).argmax(1)
-                                  for c in val.split(4096)])
+            pred = greedy(model, obs, mask, val)
             ok = pred == label[val]
             ins = label[val] != nobody
             print(f"step {it + 1}: held-out label accuracy {ok.float().mean():.3f}, on the "
@@ -363,18 +361,30 @@ class TwoHopRelation(RelationQNetwork):
         return emb + self.mix2(torch.cat([emb, mean, mx], dim=-1)), active
 
 
-def wrong_pullovers(model, obs, label, mask, idx) -> tuple[int, int]:
-    """``(n, m)``: of the states ``idx``, ``m`` are labelled nobody, and in ``n`` of them the
-    network's greedy action is the rearmost instructable lane-0 vehicle."""
-    K = model.n_slots
+def greedy(model, obs, mask, idx) -> torch.Tensor:
+    """The network's masked greedy actions on the states ``idx`` (in chunks of 4096)."""
     with torch.no_grad():
-        pred = torch.cat([masked_values(model(obs[c]), mask[c]).argmax(1)
+        return torch.cat([masked_values(model(obs[c]), mask[c]).argmax(1)
                           for c in idx.split(4096)])
-    o, m = obs[idx], mask[idx]
-    cand = m[:, :K] & (o[..., 1] == 0)
-    nxt = torch.where(cand, o[..., 0], torch.full_like(o[..., 0], torch.inf)).argmin(1)
-    nobody = label[idx] == K
-    n = int((nobody & cand.any(1) & (pred == nxt)).sum())
+
+
+def rearmost_lane0(obs, mask) -> tuple[torch.Tensor, torch.Tensor]:
+    """The slot of the rearmost instructable lane-0 vehicle of each observation (the
+    planner's ``next``) and whether there is one."""
+    K = mask.shape[-1] - 1
+    cand = mask[:, :K] & (obs[..., 1] == 0)
+    nxt = torch.where(cand, obs[..., 0], torch.full_like(obs[..., 0], torch.inf)).argmin(1)
+    return nxt, cand.any(1)
+
+
+def wrong_pullovers(model, obs, label, mask, idx, pred=None) -> tuple[int, int]:
+    """``(n, m)``: of the states ``idx``, ``m`` are labelled nobody, and in ``n`` of them the
+    network's greedy action (``pred``, computed if not given) is the rearmost instructable
+    lane-0 vehicle."""
+    pred = greedy(model, obs, mask, idx) if pred is None else pred
+    nxt, has = rearmost_lane0(obs[idx], mask[idx])
+    nobody = label[idx] == model.n_slots
+    n = int((nobody & has & (pred == nxt)).sum())
     return n, int(nobody.sum())
 
 
@@ -410,7 +420,6 @@ def fitcheck(run: str) -> None:
     torch.set_num_threads(1)
     model = dqfd.load_model(Path(run), "last")[0]
     data = torch.load(Path(run) / "checkpoints" / "last.pt", weights_only=False)
-    K = model.n_slots
     for key in ("buffer", "demos"):
         buf = data[key]
         n = int(buf["filled"])
@@ -420,13 +429,10 @@ def fitcheck(run: str) -> None:
         obs, label = obs[live], label[live]
         mask = _valid_mask(obs)
         idx = torch.arange(len(obs))
-        with torch.no_grad():
-            pred = torch.cat([masked_values(model(obs[c]), mask[c]).argmax(1)
-                              for c in idx.split(4096)])
-        wrong, nobody = wrong_pullovers(model, obs, label, mask, idx)
-        cand = mask[:, :K] & (obs[..., 1] == 0)
-        nxt = torch.where(cand, obs[..., 0], torch.full_like(obs[..., 0], torch.inf)).argmin(1)
-        missed = int(((label == nxt) & cand.any(1) & (pred != label)).sum())
+        pred = greedy(model, obs, mask, idx)
+        wrong, nobody = wrong_pullovers(model, obs, label, mask, idx, pred)
+        nxt, has = rearmost_lane0(obs, mask)
+        missed = int(((label == nxt) & has & (pred != label)).sum())
         print(f"{key}: {len(label)} states, accuracy {(pred == label).float().mean():.4f}; "
               f"'next' pulled over in {wrong} of the {nobody} labelled nobody; the teacher's "
               f"'next' missed in {missed}", flush=True)
