@@ -200,6 +200,10 @@ class Planner(Policy):
         self.last_hits: np.ndarray | None = None
         """Collision indicators ``(rows, candidates, samples)`` of the last batch of rollouts
         (read by the research probe scripts/distill_probe.py ``collect_risk``)."""
+        self.hit_log: list | None = None
+        """``None`` (default), or a list to which every batch of rollouts appends ``(rows,
+        cands, hits)``: the planned rows, their candidates ``(C, R, K)`` and :attr:`last_hits`
+        (the planner teacher's risk labels, :mod:`dqjl_marl.train.risk_head`)."""
 
     def reset(self, state: State, params: Params, seed: int | None = None) -> None:
         self.rng = np.random.default_rng(self.seed if seed is None else seed)
@@ -306,6 +310,8 @@ class Planner(Policy):
         # estimated collision probability.
         base = (lane0 + self.emv_weight * emv).reshape(R, C, M).mean(axis=2)
         self.last_hits = hit.reshape(R, C, M)
+        if self.hit_log is not None:
+            self.hit_log.append((rows, cands, self.last_hits))
         k = self.last_hits.sum(axis=2)
         a = np.asarray(prior, dtype=float)[None, :]
         score = base + cost * (k + a) / (M + 2 * a)

@@ -30,7 +30,10 @@ adds are the ingredients of the learning issue, each one switchable in the recip
    encoder over the vehicle rows (:mod:`dqjl_marl.train.set_networks`), or the paper's MLP; and
    the rows it reads (``observation``): the paper's ``central`` ``[x, y, v, z, b*, l]``, or
    ``reported``, which adds the flag a connected vehicle reports once its driver has reacted
-   (what the planner teacher's ``belief=reported`` knows; docs/model.md §6).
+   (what the planner teacher's ``belief=reported`` knows; docs/model.md §6); and, with the
+   planner teacher, a learned **risk head** (``risk_head``, ``risk_tau``;
+   :mod:`dqjl_marl.train.risk_head`) trained on the teacher's rollout collisions, which masks
+   the actions it predicts to collide with probability above ``risk_tau``.
 
 At evaluation only the greedy network acts (``QPolicy``: masked argmax over the valid actions):
 no demonstrator, shield or guide is in the loop. Rewards are multiplied by ``reward_scale``
@@ -57,10 +60,12 @@ from dqjl_marl.train.dqfd_learner import (  # noqa: F401 (re-exported)
     DQfDUpdater,
     _valid_mask,
     demo_loss,
+    make_model,
     make_network,
     margin_loss,
 )
 from dqjl_marl.train.fields import check_env_overrides, check_learner_fields
+from dqjl_marl.train.risk_head import RiskLearner, RiskReplay
 from dqjl_marl.train.seeding import seed_everything
 from dqjl_marl.train.seq_replay import SeqReplay
 from dqjl_marl.train.teachers import (  # noqa: F401 (re-exported)
@@ -145,6 +150,8 @@ class DQfDConfig:
     grad_clip: float | None
     demo_policy: Literal["safe_sequential", "planner", "none"]
     teacher: Any
+    risk_head: bool
+    risk_tau: float
     demo_transitions: int
     demo_ratio: float
     demo_loss: Literal["margin", "ce"]
@@ -170,7 +177,8 @@ class DQfDConfig:
     out_dir: str
     progress: bool
 
-    LEGACY_DEFAULTS: ClassVar[dict[str, Any]] = {"observation": "central", "teacher": {}}
+    LEGACY_DEFAULTS: ClassVar[dict[str, Any]] = {"observation": "central", "teacher": {},
+                                                 "risk_head": False, "risk_tau": 0.05}
     """Keys added after the first runs, with the value those runs trained with (a run folder
     written before them loads, evaluates and resumes as trained)."""
 
@@ -187,6 +195,9 @@ class DQfDConfig:
         need(self.demo_policy != "none" or self.guide_start == 0.0, "guide_start",
              "0 when demo_policy is none")
         check_teacher(self.teacher, self.demo_policy)
+        need(not self.risk_head or self.demo_policy == "planner", "risk_head",
+             "false unless demo_policy is planner (its labels are the planner's rollouts)")
+        need(0.0 < self.risk_tau < 1.0, "risk_tau", "in (0, 1)")
 
 
 def is_dqfd_mapping(data: Any) -> bool:
@@ -266,14 +277,20 @@ class DQfDTrainer(cdqn.CentralDQNTrainer):
 
         # model and loss ----------------------------------------------------------------------
         self.observe, n_features = learner_observation(cfg.observation)
-        self.model = make_network(cfg, self.params).to(self.device)
-        self.updater = DQfDUpdater(self.model, cfg, self.params, self.device)
-        self.q_values = self._q_cpu
+        self.model = make_model(cfg, self.params).to(self.device)
+        q_net = self.model.q if cfg.risk_head else self.model
+        self.updater = DQfDUpdater(q_net, cfg, self.params, self.device)
+        self.q_values = self._q_cpu  # the risk head's mask included (the recipe's greedy action)
 
         # buffers: the agent's own steps and the fixed demonstrations --------------------------
         shape = (self.params.K, n_features)
         steps = max(1, cfg.buffer_size // cfg.num_envs)
         self.buffer = SeqReplay(steps, cfg.num_envs, shape, self.params.n_actions, cfg.seed)
+        self.risk = self.risk_replay = None
+        if cfg.risk_head:
+            self.risk = RiskLearner(self.model.risk, cfg.lr, cfg.grad_clip, self.device)
+            self.risk_replay = RiskReplay(cfg.buffer_size, shape, self.params.n_actions,
+                                          cfg.seed + 2)
         self.demos = None
         if cfg.demo_transitions > 0:
             d_steps = max(1, cfg.demo_transitions // cfg.num_envs)
@@ -283,7 +300,8 @@ class DQfDTrainer(cdqn.CentralDQNTrainer):
         # collector ---------------------------------------------------------------------------
         self.explore_rng = self.seeds.generator("explore")
         self.teacher_rng = self.seeds.generator("teacher")
-        self.teacher = make_teacher(cfg.demo_policy, self.teacher_rng, cfg.teacher)
+        self.teacher = make_teacher(cfg.demo_policy, self.teacher_rng, cfg.teacher,
+                                    record=cfg.risk_head)
         self._obs = None
 
         # counters (the names the shared loop, logger and checkpoint writer use) --------------
@@ -315,6 +333,7 @@ class DQfDTrainer(cdqn.CentralDQNTrainer):
         for _ in range(self.demos.T):
             obs = self.observe(s)
             a = self.teacher(s, p)
+            self._keep_risk_labels(obs)
             s2, res = core.step(s, core.central_instructions(s, a), p)
             self.demos.add(obs, a, res.reward.astype(np.float32), res.terminated, s2.done,
                            self.observe(s2), core.observation.action_mask(s2), a)
@@ -329,7 +348,18 @@ class DQfDTrainer(cdqn.CentralDQNTrainer):
             for _ in range(cfg.pretrain_updates):
                 batch = self.demos.sample(cfg.batch_size, cfg.n_step, cfg.gamma)
                 self._log_loss(self.updater.update(batch, cfg.batch_size), 0.0)
+                self._update_risk()
         self.pretrained = True
+
+    def _keep_risk_labels(self, obs: np.ndarray) -> None:
+        """Store the teacher's rollout counts of the state it just decided (``risk_head``)."""
+        if self.risk is not None:
+            self.risk_replay.add(obs, *self.teacher.counts)
+
+    def _update_risk(self) -> None:
+        """One gradient step of the risk head, beside each of the Q-network's."""
+        if self.risk is not None and len(self.risk_replay) > 0:
+            self.risk.update(self.risk_replay.sample(self.cfg.batch_size))
 
     def _log_loss(self, loss: float, eps: float) -> None:
         self.loss_sum += loss
@@ -359,6 +389,7 @@ class DQfDTrainer(cdqn.CentralDQNTrainer):
         actions = cdqn.greedy_actions(self.q_values, obs, mask)
         # The demonstrator's action of this state, computed once: labels, guide, exploration.
         demo = self.teacher(s, p)
+        self._keep_risk_labels(obs)
         explores = u[:B] < eps
         if explores.any():
             rand = exploratory_actions(cfg.explore, s, p, mask, rng, demo)
@@ -390,6 +421,7 @@ class DQfDTrainer(cdqn.CentralDQNTrainer):
                     batch = {k: torch.cat([batch[k], d[k]]) for k in batch}
                 dag = linear(cfg.dagger_weight, 0.0, cfg.dagger_steps, self.env_steps)
                 self._log_loss(self.updater.update(batch, n_demo, dag), eps)
+                self._update_risk()
         self.update_s += time.perf_counter() - t_update
 
     # --- checkpoints ----------------------------------------------------------------------
@@ -398,6 +430,9 @@ class DQfDTrainer(cdqn.CentralDQNTrainer):
         out["demos"] = None if self.demos is None else self.demos.state_dict()
         out["counters"]["pretrained"] = self.pretrained
         out["rng"]["teacher"] = self.teacher_rng.bit_generator.state
+        if self.risk is not None:
+            out["risk"] = {"learner": self.risk.state_dict(),
+                           "replay": self.risk_replay.state_dict()}
         return out
 
     def _restore_learner(self, data: dict[str, Any]) -> None:
@@ -407,6 +442,9 @@ class DQfDTrainer(cdqn.CentralDQNTrainer):
         self.pretrained = bool(data["counters"]["pretrained"])
         if "teacher" in data["rng"]:  # checkpoints written before the planner teacher: unused
             self.teacher_rng.bit_generator.state = data["rng"]["teacher"]
+        if self.risk is not None:
+            self.risk.load_state_dict(data["risk"]["learner"])
+            self.risk_replay.load_state_dict(data["risk"]["replay"])
 
     def finish(self) -> dict[str, Any]:
         self.model.cpu()
@@ -428,7 +466,7 @@ def load_model(run_dir: Path, checkpoint: str = "best"):
     path = Path(run_dir) / "checkpoints" / f"{checkpoint}.pt"
     data = ckpt.load(path, DQfDTrainer.CHECKPOINT_FORMAT)
     torch.set_num_threads(cfg.threads)
-    model = make_network(cfg, params)
+    model = make_model(cfg, params)
     return ckpt.load_weights(model, data, path), cfg, params
 
 

@@ -25,6 +25,16 @@ def make_network(cfg: Any, params: Params) -> nn.Module:
     return make_set_network(params, cfg.network, cfg.embed_dim, observation)
 
 
+def make_model(cfg: Any, params: Params) -> nn.Module:
+    """The recipe's model: its Q-network, or with ``risk_head`` a
+    :class:`~dqjl_marl.train.risk_head.RiskMaskedQ` of two networks of that shape (the
+    Q-values and the predicted collision logits)."""
+    if not getattr(cfg, "risk_head", False):
+        return make_network(cfg, params)
+    from dqjl_marl.train.risk_head import RiskMaskedQ
+
+    return RiskMaskedQ(make_network(cfg, params), make_network(cfg, params), cfg.risk_tau)
+
 
 def demo_loss(kind: str, q: torch.Tensor, mask: torch.Tensor, expert: torch.Tensor,
               margin: float) -> torch.Tensor:

@@ -67,26 +67,63 @@ def check_teacher(value: Any, demo_policy: str) -> None:
             raise ConfigError(f"config key 'teacher' = {value!r} is invalid: {err}") from None
 
 
-def make_teacher(name: str, rng: np.random.Generator, options: dict[str, Any] | None = None):
+def make_teacher(name: str, rng: np.random.Generator, options: dict[str, Any] | None = None,
+                 record: bool = False):
     """``(state, params) -> (B,)`` demonstrator actions of ``demo_policy`` ``name``.
 
     ``safe_sequential`` (and ``none``, whose labels are never used) is the pure function
-    :func:`demonstrator_actions`; ``planner`` is the Monte Carlo planner with
-    :data:`PLANNER_TEACHER` updated by ``options`` (the recipe's ``teacher``), drawing its
-    rollouts from ``rng`` (the run's ``teacher`` stream, saved in checkpoints, so that a
-    resumed run makes the same decisions).
+    :func:`demonstrator_actions`; ``planner`` is a :class:`PlannerTeacher`: the Monte Carlo
+    planner with :data:`PLANNER_TEACHER` updated by ``options`` (the recipe's ``teacher``),
+    drawing its rollouts from ``rng`` (the run's ``teacher`` stream, saved in checkpoints, so
+    that a resumed run makes the same decisions); ``record``: its :attr:`PlannerTeacher.counts`
+    after each call.
     """
     if name != "planner":
         return demonstrator_actions
-    from dqjl_marl.policies.planner import Planner
+    return PlannerTeacher(rng, options, record)
 
-    planner = Planner(**{**PLANNER_TEACHER, **(options or {})})
-    planner.rng = rng
 
-    def planner_actions(state: State, params: Params) -> np.ndarray:
-        return to_central_action(state, planner(state, params))
+class PlannerTeacher:
+    """The planner as a demonstrator: ``(state, params) -> (B,)`` scalar actions.
 
-    return planner_actions
+    With ``record=True`` each call also leaves :attr:`counts`: ``(n, k)``, both ``(B, K + 1)``,
+    the rollouts the planner ran from each row after each action and how many of them ended in
+    a collision (zeros where it ran none: rows with one distinct candidate, or actions it did
+    not consider). They are the labels of the recipe's risk head (``risk_head``).
+    """
+
+    def __init__(self, rng: np.random.Generator, options: dict[str, Any] | None = None,
+                 record: bool = False) -> None:
+        from dqjl_marl.policies.planner import Planner
+
+        self.planner = Planner(**{**PLANNER_TEACHER, **(options or {})})
+        self.planner.rng = rng
+        self.record = record
+        self.counts: tuple[np.ndarray, np.ndarray] | None = None
+
+    def __call__(self, state: State, params: Params) -> np.ndarray:
+        self.planner.hit_log = [] if self.record else None
+        instr = self.planner(state, params)
+        if self.record:
+            self.counts = rollout_counts(state, self.planner.hit_log)
+        return to_central_action(state, instr)
+
+
+def rollout_counts(state: State, hit_log: list) -> tuple[np.ndarray, np.ndarray]:
+    """``(n, k)`` ``(B, K + 1)`` rollouts and collisions per row and scalar action from a
+    planner's :attr:`~dqjl_marl.policies.planner.Planner.hit_log` (a candidate's instruction
+    set is one scalar action here: the teacher's candidates instruct at most one vehicle)."""
+    B, K = state.batch_size, state.n_slots
+    n = np.zeros((B, K + 1))
+    k = np.zeros((B, K + 1))
+    for rows, cands, hits in hit_log:
+        for c in range(cands.shape[0]):
+            full = np.zeros((B, K), dtype=bool)
+            full[rows] = cands[c]
+            a = to_central_action(state, full)[rows]
+            np.add.at(n, (rows, a), hits.shape[2])
+            np.add.at(k, (rows, a), hits[:, c].sum(axis=1))
+    return n, k
 
 
 def next_lane0_actions(state: State) -> np.ndarray:

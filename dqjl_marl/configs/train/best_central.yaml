@@ -26,6 +26,8 @@ target_update: 500            # hard target update every this many gradient step
 grad_clip: 10.0               # max gradient norm, or null
 demo_policy: safe_sequential  # demonstrator: safe_sequential | planner (distill_central.yaml) | none (no demonstrations)
 teacher: {}                   # planner options of demo_policy planner (distill_central.yaml); {} otherwise
+risk_head: false              # a learned risk head masks actions it predicts to collide (demo_policy planner only; dqjl_marl/train/risk_head.py)
+risk_tau: 0.05                # risk_head: actions with predicted collision probability above this are masked (nobody never is)
 demo_transitions: 50000       # transitions of demonstrator episodes kept in replay for good (0: none)
 demo_ratio: 0.25              # share of each batch drawn from the demonstrations
 demo_loss: ce                 # demonstration loss: ce (masked cross-entropy of the Q-values) | margin (DQfD's large margin)
