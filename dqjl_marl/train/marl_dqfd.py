@@ -202,6 +202,7 @@ class MarlDQfDTrainer(Trainer):
         self.env_steps = 0
         self.episodes_done = 0
         self.pretrained = False
+        self.val_offset = 0  # validation.csv's size when the last checkpoint was written
         self.loss_sum, self.loss_n = 0.0, 0
         self.recent = collections.deque(maxlen=cfg.best_window)
         self.best_score = -math.inf
@@ -356,6 +357,7 @@ class MarlDQfDTrainer(Trainer):
             if fh.tell() == 0:
                 fh.write(",".join(row) + "\n")
             fh.write(",".join(str(v) for v in row.values()) + "\n")
+            self.val_offset = fh.tell()
         self._save_scored(score)
 
     # --- checkpoints ----------------------------------------------------------------------
@@ -376,6 +378,7 @@ class MarlDQfDTrainer(Trainer):
                 "loss_sum": self.loss_sum, "loss_n": self.loss_n,
                 "recent": list(self.recent), "best_score": self.best_score,
                 "wall_s": self.wall_s, "pretrained": self.pretrained,
+                "val_offset": self.val_offset,
             },
             "metrics_offset": metrics_offset,
         }
@@ -393,6 +396,15 @@ class MarlDQfDTrainer(Trainer):
             self.td = self.env.set_core_state(state)
         torch.set_rng_state(data["rng"]["torch"])
         self.pretrained = bool(data["counters"]["pretrained"])
+        # A kill between a validation row and its checkpoint leaves a row the resumed run
+        # writes again: cut validation.csv back to what the checkpoint saw (older checkpoints
+        # did not record it).
+        self.val_offset = int(data["counters"].get("val_offset", -1))
+        path = self.run_dir / "validation.csv"
+        if self.val_offset >= 0 and path.is_file() and path.stat().st_size > self.val_offset:
+            with path.open("r+") as fh:
+                fh.truncate(self.val_offset)
+        self.val_offset = max(self.val_offset, 0)
 
     # --- the end: the final evaluation also runs the demonstrator ---------------------------
     def _eval_name(self) -> str:

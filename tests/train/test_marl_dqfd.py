@@ -426,6 +426,25 @@ def test_resume_gives_the_uninterrupted_run(tmp_path):
     assert metric_rows(a) == metric_rows(b)
 
 
+def test_resume_cuts_a_validation_row_its_checkpoint_never_saw(tmp_path):
+    """``best_by: val`` writes a ``validation.csv`` row just before each checkpoint; a kill
+    between the two leaves a row the resumed run writes again. The resumed run's file equals
+    the uninterrupted run's."""
+    a, b = tmp_path / "a", tmp_path / "b"
+    tiny = [x for x in TINY if not x.startswith("eval_episodes=")] + [
+        "eval_episodes=0", "best_by=val", "demo_loss=ce"]
+    assert train_cli(["--config", "best_marl", "--run-dir", str(a), *tiny]).exit_code == 0
+    short = [x for x in tiny if not x.startswith("episodes=")] + ["episodes=3"]
+    assert train_cli(["--config", "best_marl", "--run-dir", str(b), *short]).exit_code == 0
+    val = b / "validation.csv"
+    rows = val.read_text().splitlines(keepends=True)
+    val.write_text("".join(rows) + rows[-1])  # the row of a checkpoint that was never written
+    res = train_cli(["--resume", str(b), "episodes=6"])
+    assert res.exit_code == 0, res.output
+    assert val.read_text() == (a / "validation.csv").read_text()
+    assert metric_rows(a) == metric_rows(b)
+
+
 def test_a_run_written_before_the_new_keys_resumes_as_trained(tmp_path):
     """`dqjl train --resume` on a run folder (config.yaml and checkpoint) from before
     demo_loss / best_by / val_* existed: it continues with the margin loss and training-return
