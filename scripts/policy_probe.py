@@ -6,9 +6,13 @@ as ``dqjl evaluate``'s "vs siren").
 
     python scripts/policy_probe.py realistic 14 safe_sequential siren planner:belief=reported
     python scripts/policy_probe.py realistic 14 runs/ft/r_s0_a:last
+    python scripts/policy_probe.py realistic heldout:500 RUN RUN@tau=0.2 RUN@q
 
-A spec is anything ``dqjl evaluate -p`` takes (a registry name with options, or a run folder;
-``RUN:last`` picks the run's ``last`` checkpoint).
+The scenarios: every ``k``-th ``paper_grid`` one (an integer), or ``SUITE:N``, the first ``N`` of
+a suite. A spec is anything ``dqjl evaluate -p`` takes (a registry name with options, or a run
+folder; ``RUN:last`` picks the run's ``last`` checkpoint); for a run with a risk head
+(``risk_head: true``), ``@tau=X`` evaluates its network with the risk threshold ``X`` and ``@q``
+its Q-network without the risk head (the ablation on the same weights).
 """
 
 from __future__ import annotations
@@ -26,17 +30,42 @@ from dqjl_marl.train.policy import load_policy
 from dqjl_marl.train.resolve import resolve_policy
 
 
-def main(preset: str, every: int, specs: list[str]) -> None:
+def scenarios(which: str, params):
+    """Every k-th ``paper_grid`` scenario (``which`` an integer) or the first N of a suite
+    (``SUITE:N``)."""
+    name, _, n = which.rpartition(":")
+    if not name:
+        suite = load_suite("paper_grid")
+        return suite.build(np.arange(0, len(suite), int(which)), params=params)
+    suite = load_suite(name)
+    return suite.build(np.arange(min(int(n), len(suite))), params=params)
+
+
+def policy(spec: str):
+    """A policy from a spec (see the module docstring)."""
+    from dqjl_marl.train.qpolicy import QPolicy
+
+    spec, _, variant = spec.partition("@")
+    if spec.endswith(":last") and Path(spec[:-5]).is_dir():
+        pol = load_policy(Path(spec[:-5]), "last")
+    else:
+        pol = resolve_policy(spec)
+    if variant == "q":
+        return QPolicy(pol.model.q, name=pol.name + "@q")
+    if variant.startswith("tau="):
+        pol.model.tau = float(variant[4:])
+    elif variant:
+        raise SystemExit(f"spec suffix @{variant} is invalid; valid: @q, @tau=X")
+    return pol
+
+
+def main(preset: str, which: str, specs: list[str]) -> None:
     params = core.load_preset(preset)
-    suite = load_suite("paper_grid")
-    state = suite.build(np.arange(0, len(suite), every), params=params)
+    state = scenarios(which, params)
     _, siren, _ = rollout(params, resolve_policy("siren"), state, seed=0)
     for spec in specs:
         t = time.perf_counter()
-        if spec.endswith(":last") and Path(spec[:-5]).is_dir():
-            pol = load_policy(Path(spec[:-5]), "last")
-        else:
-            pol = resolve_policy(spec)
+        pol = policy(spec)
         _, m, _ = rollout(params, pol, state, seed=0)
         e = m["emv_passing_time"]
         red, ci, n = core.paired_reduction(siren["emv_passing_time"], e)
@@ -48,4 +77,4 @@ def main(preset: str, every: int, specs: list[str]) -> None:
 
 
 if __name__ == "__main__":
-    main(sys.argv[1], int(sys.argv[2]), sys.argv[3:])
+    main(sys.argv[1], sys.argv[2], sys.argv[3:])
