@@ -57,6 +57,7 @@ prints how often the labels agree, overall and where one of them instructs.
     python scripts/distill_probe.py refit 6000 relation 64 32 RUN_A RUN_B RUN_C
     python scripts/distill_probe.py bias RUN 0 0.5 1 2
     python scripts/distill_probe.py fitcheck RUN
+    python scripts/distill_probe.py riskfit 8000 relation 64 32 RISK_RUN_A RISK_RUN_B
 """
 
 from __future__ import annotations
@@ -205,32 +206,85 @@ def risk(steps: int, files: list[str]) -> None:
     policy = RelationQNetwork(p, 64)
     fit(policy, obs, label, mask, val, tr, steps, 128, 2000)
     risk_net = RelationQNetwork(p, 64)
+    fit_risk(risk_net, obs, n, k, tr, steps)
+    with torch.no_grad():
+        pred = torch.sigmoid(risk_net(obs[val]))
+    risk_report("risk network, held-out", pred, n[val], k[val])
+    for suite_name, every in (("paper_grid", 14), ("heldout", 1)):
+        score(policy, "policy alone", suite_name, every)
+        for tau in (0.05, 0.2):
+            score(_RiskVeto(policy, risk_net, tau), f"policy, risk veto {tau}", suite_name, every)
+
+
+def fit_risk(risk_net, obs, n, k, tr, steps: int) -> None:
+    """Fit ``risk_net`` to the rollouts' collision shares (binary cross-entropy weighted by the
+    rollouts: the recipe's ``risk_loss``) on the states ``tr`` with rollouts; batch 256, Adam
+    1e-3 with a cosine decay, gradients clipped at 10."""
+    from dqjl_marl.train.risk_head import risk_loss
+
     opt = torch.optim.Adam(risk_net.parameters(), lr=1e-3)
     sched = torch.optim.lr_scheduler.CosineAnnealingLR(opt, steps)
     g = torch.Generator().manual_seed(1)
-    share = k / n.clamp(min=1)
     tr_r = tr[(n[tr] > 0).any(1)]
     for _ in range(steps):
         idx = tr_r[torch.randint(len(tr_r), (256,), generator=g)]
-        loss = torch.nn.functional.binary_cross_entropy_with_logits(
-            risk_net(obs[idx]), share[idx], weight=n[idx], reduction="sum") / n[idx].sum()
+        loss = risk_loss(risk_net(obs[idx]), n[idx], k[idx])
         opt.zero_grad()
         loss.backward()
         torch.nn.utils.clip_grad_norm_(risk_net.parameters(), 10.0)
         opt.step()
         sched.step()
     risk_net.eval()
-    with torch.no_grad():
-        pred = torch.sigmoid(risk_net(obs[val]))
-    sv, nv = share[val], n[val]
-    hi, lo = pred[(nv > 0) & (sv >= 0.2)], pred[(nv > 0) & (sv < 0.05)]
+
+
+def risk_report(name: str, pred, n, k) -> None:
+    """AUC of the predicted risks ``pred`` separating labelled actions with a collision share
+    >= 0.2 from those < 0.05, and the predictions per band of the labelled share."""
+    share = k / n.clamp(min=1)
+    hi, lo = pred[(n > 0) & (share >= 0.2)], pred[(n > 0) & (share < 0.05)]
+    if len(hi) * len(lo) > 4e8:  # the pairwise AUC on a sample of the low side
+        lo = lo[torch.randperm(len(lo), generator=torch.Generator().manual_seed(0))[:20000]]
     auc = (hi[:, None] > lo[None, :]).float().mean().item() if len(hi) and len(lo) else float("nan")
-    print(f"risk network, held-out actions: {len(hi)} with risk >= 0.2, {len(lo)} below 0.05; "
-          f"AUC {auc:.3f}", flush=True)
-    for suite_name, every in (("paper_grid", 14), ("heldout", 1)):
-        score(policy, "policy alone", suite_name, every)
-        for tau in (0.05, 0.2):
-            score(_RiskVeto(policy, risk_net, tau), f"policy, risk veto {tau}", suite_name, every)
+    print(f"{name} actions: {len(hi)} with risk >= 0.2, {int(((n > 0) & (share < 0.05)).sum())}"
+          f" below 0.05; AUC {auc:.3f}", flush=True)
+    for a, b in ((0, 1e-3), (1e-3, 0.05), (0.05, 0.2), (0.2, 0.5), (0.5, 1.01)):
+        sel = (n > 0) & (share >= a) & (share < b)
+        if sel.any():
+            q = pred[sel]
+            print(f"  labelled share [{a:g}, {b:g}): {int(sel.sum())} actions, predicted mean "
+                  f"{q.mean():.3f}, median {q.median():.3f}, above 0.05: "
+                  f"{100 * (q > 0.05).float().mean():.0f}%", flush=True)
+
+
+def riskfit(steps: int, net: str, embed: int, pair: int, runs: list[str]) -> None:
+    """The risk labels a ``risk_head`` run stored (its checkpoint's risk replay): how well the
+    run's own head fits them, and a network fitted offline to them (90% of the states; the
+    other 10% held out)."""
+    torch.set_num_threads(1)
+    obs_l, n_l, k_l = [], [], []
+    for r in runs:
+        data = torch.load(Path(r) / "checkpoints" / "last.pt", weights_only=False)
+        rb = data["risk"]["replay"]
+        obs_l.append(rb["obs"])
+        n_l.append(rb["n"])
+        k_l.append(rb["k"])
+        model, _, _ = dqfd.load_model(Path(r), "last")
+        with torch.no_grad():
+            pred = torch.sigmoid(model.risk(rb["obs"]))
+        risk_report(f"{r}'s own risk head, its training", pred, rb["n"], rb["k"])
+    obs, n, k = torch.cat(obs_l), torch.cat(n_l), torch.cat(k_l)
+    p = core.load_preset("realistic")
+    torch.manual_seed(0)
+    perm = torch.randperm(len(obs))
+    val, tr = perm[: len(obs) // 10], perm[len(obs) // 10:]
+    nets = {"relation": RelationQNetwork, "kinematic": KinematicRelation,
+            "twohop": TwoHopRelation}
+    risk_net = nets[net](p, embed, pair)
+    fit_risk(risk_net, obs, n, k, tr, steps)
+    with torch.no_grad():
+        for name, idx in (("training", tr), ("held-out", val)):
+            pred = torch.sigmoid(risk_net(obs[idx]))
+            risk_report(f"offline {net} {embed}/{pair}, {name}", pred, n[idx], k[idx])
 
 
 def agree(seed: int, steps: int) -> None:
@@ -475,6 +529,8 @@ if __name__ == "__main__":
         train(sys.argv[2], int(sys.argv[3]), sys.argv[4:])
     elif cmd == "refit":
         refit(int(sys.argv[2]), sys.argv[3], int(sys.argv[4]), int(sys.argv[5]), sys.argv[6:])
+    elif cmd == "riskfit":
+        riskfit(int(sys.argv[2]), sys.argv[3], int(sys.argv[4]), int(sys.argv[5]), sys.argv[6:])
     elif cmd == "fitcheck":
         fitcheck(sys.argv[2])
     elif cmd == "bias":

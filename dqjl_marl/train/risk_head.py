@@ -44,12 +44,20 @@ class RiskMaskedQ(nn.Module):
 
 
 def risk_loss(logits: torch.Tensor, n: torch.Tensor, k: torch.Tensor) -> torch.Tensor:
-    """Binomial cross-entropy of the predicted collision logits ``(N, A)`` against ``k``
-    collisions in ``n`` rollouts per action (``(N, A)``; actions with ``n = 0`` carry no
-    weight), per rollout: ``-sum [k log p + (n - k) log(1 - p)] / sum n``."""
+    """Cross-entropy of the predicted collision logits ``(N, A)`` against each labelled
+    action's collision share ``k / n`` (``k`` collisions in ``n`` rollouts), every labelled
+    action weighing the same; actions with ``n = 0`` carry no weight.
+
+    Not weighted by ``n`` (the binomial likelihood of the rollouts): the planner verifies a
+    candidate with 256 more rollouts only where it is about to choose it, so the verified
+    actions, mostly safe (1.2% of their rollouts collide), held 92% of the rollouts in the
+    first runs' labels and the 8-rollout ones, the candidates it rejects (13.4%), 3%; a head
+    trained on the rollouts then predicted 16% where the label said at least 50%
+    (docs/results_learning.md, research log, "Session 9")."""
     share = k / n.clamp(min=1)
     per = nn.functional.binary_cross_entropy_with_logits(logits, share, reduction="none")
-    return (n * per).sum() / n.sum().clamp(min=1)
+    labelled = (n > 0).to(per.dtype)
+    return (labelled * per).sum() / labelled.sum().clamp(min=1)
 
 
 class RiskReplay:

@@ -30,8 +30,9 @@ def _states(model="realistic", n=16, seed=0):
 
 
 def test_risk_loss_matches_a_hand_computation():
-    """Binomial cross-entropy per rollout: ``-sum [k log p + (n - k) log(1 - p)] / sum n``;
-    actions without rollouts carry no weight."""
+    """Cross-entropy against each labelled action's collision share ``k / n``, the labelled
+    actions weighing the same: ``-mean [s log p + (1 - s) log(1 - p)]``, ``s = k / n``; actions
+    without rollouts carry no weight, and 4 collisions in 8 rollouts weigh as 128 in 256."""
     logits = torch.tensor([[0.0, 2.0, -1.0], [1.0, 0.5, 3.0]])
     n = torch.tensor([[8.0, 0.0, 4.0], [2.0, 6.0, 0.0]])
     k = torch.tensor([[2.0, 0.0, 1.0], [0.0, 6.0, 0.0]])
@@ -40,9 +41,12 @@ def test_risk_loss_matches_a_hand_computation():
         for a in range(3):
             p = 1 / (1 + math.exp(-logits[i, a].item()))
             ni, ki = n[i, a].item(), k[i, a].item()
-            want -= ki * math.log(p) + (ni - ki) * math.log(1 - p)
-            total += ni
+            if ni > 0:
+                sh = ki / ni
+                want -= sh * math.log(p) + (1 - sh) * math.log(1 - p)
+                total += 1
     assert risk_loss(logits, n, k).item() == pytest.approx(want / total, rel=1e-6)
+    assert risk_loss(logits, n * 32, k * 32).item() == pytest.approx(want / total, rel=1e-6)
 
 
 class _Const(torch.nn.Module):
