@@ -274,12 +274,8 @@ def riskfit(steps: int, net: str, embed: int, pair: int, runs: list[str]) -> Non
         risk_report(f"{r}'s own risk head, its training", pred, rb["n"], rb["k"])
     obs, n, k = torch.cat(obs_l), torch.cat(n_l), torch.cat(k_l)
     p = core.load_preset("realistic")
-    torch.manual_seed(0)
-    perm = torch.randperm(len(obs))
-    val, tr = perm[: len(obs) // 10], perm[len(obs) // 10:]
-    nets = {"relation": RelationQNetwork, "kinematic": KinematicRelation,
-            "twohop": TwoHopRelation}
-    risk_net = nets[net](p, embed, pair)
+    val, tr = split(len(obs), 10)
+    risk_net = make_probe_net(net, p, embed, pair)
     fit_risk(risk_net, obs, n, k, tr, steps)
     with torch.no_grad():
         for name, idx in (("training", tr), ("held-out", val)):
@@ -442,6 +438,21 @@ def wrong_pullovers(model, obs, label, mask, idx, pred=None) -> tuple[int, int]:
     return n, int(nobody.sum())
 
 
+def split(n: int, every: int) -> tuple[torch.Tensor, torch.Tensor]:
+    """``(held-out, training)`` indices: a seeded permutation of ``n``, its first ``n //
+    every`` held out (the torch seed is reset to 0 first, as the network's init then is)."""
+    torch.manual_seed(0)
+    perm = torch.randperm(n)
+    return perm[: n // every], perm[n // every:]
+
+
+def make_probe_net(net: str, p, embed: int, pair: int):
+    """``relation`` (the recipes'), ``kinematic`` or ``twohop``, of width ``embed``/``pair``."""
+    nets = {"relation": RelationQNetwork, "kinematic": KinematicRelation,
+            "twohop": TwoHopRelation}
+    return nets[net](p, embed, pair)
+
+
 def refit(steps: int, net: str, embed: int, pair: int, runs: list[str]) -> None:
     torch.set_num_threads(1)
     obs_l, lab_l = [], []
@@ -456,12 +467,8 @@ def refit(steps: int, net: str, embed: int, pair: int, runs: list[str]) -> None:
     mask = _valid_mask(obs)
     p = core.load_preset("realistic")
     print(f"{len(obs)} labels, {int((label != p.K).sum())} of them instruct", flush=True)
-    torch.manual_seed(0)
-    perm = torch.randperm(len(obs))
-    val, tr = perm[: len(obs) // 20], perm[len(obs) // 20:]
-    nets = {"relation": RelationQNetwork, "kinematic": KinematicRelation,
-            "twohop": TwoHopRelation}
-    model = nets[net](p, embed, pair)
+    val, tr = split(len(obs), 20)
+    model = make_probe_net(net, p, embed, pair)
     fit(model, obs, label, mask, val, tr, steps, 256, 2000)
     for name, idx in (("training", tr), ("held-out", val)):
         n, m = wrong_pullovers(model, obs, label, mask, idx)

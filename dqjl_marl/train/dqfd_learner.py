@@ -36,6 +36,20 @@ def make_model(cfg: Any, params: Params) -> nn.Module:
     return RiskMaskedQ(make_network(cfg, params), make_network(cfg, params), cfg.risk_tau)
 
 
+def gradient_step(loss: torch.Tensor, optimizer: torch.optim.Optimizer, module: nn.Module,
+                  grad_clip: float | None, what: str) -> None:
+    """One optimizer step on ``loss`` (gradients clipped at ``grad_clip``, if set); a
+    non-finite loss raises ``FloatingPointError("non-finite " + what)`` before any change.
+    Shared by the Q-network's updater and the risk head's learner."""
+    if not torch.isfinite(loss):
+        raise FloatingPointError(f"non-finite {what}")
+    optimizer.zero_grad(set_to_none=True)
+    loss.backward()
+    if grad_clip is not None:
+        nn.utils.clip_grad_norm_(module.parameters(), grad_clip)
+    optimizer.step()
+
+
 def demo_loss(kind: str, q: torch.Tensor, mask: torch.Tensor, expert: torch.Tensor,
               margin: float) -> torch.Tensor:
     """Per-sample demonstration loss: DQfD's large-margin loss (``margin``) or the masked
@@ -88,16 +102,9 @@ class DQfDUpdater:
         per-agent learner) replace :meth:`losses` only."""
         cfg = self.cfg
         loss, td, m = self.losses(batch, n_demo, agent_weight)
-        if not torch.isfinite(loss):
-            raise FloatingPointError(
-                f"non-finite training loss {loss.item()} at update {self.n_updates}; lower lr "
-                f"(= {cfg.lr}) or set grad_clip"
-            )
-        self.optimizer.zero_grad(set_to_none=True)
-        loss.backward()
-        if cfg.grad_clip is not None:
-            nn.utils.clip_grad_norm_(self.model.parameters(), cfg.grad_clip)
-        self.optimizer.step()
+        gradient_step(loss, self.optimizer, self.model, cfg.grad_clip,
+                      f"training loss {loss.item()} at update {self.n_updates}; lower lr "
+                      f"(= {cfg.lr}) or set grad_clip")
         self.n_updates += 1
         if self.n_updates % cfg.target_update == 0:
             self.target.load_state_dict(self.model.state_dict())

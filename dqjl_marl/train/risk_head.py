@@ -20,6 +20,8 @@ import numpy as np
 import torch
 from torch import nn
 
+from dqjl_marl.train.dqfd_learner import gradient_step
+
 
 class RiskMaskedQ(nn.Module):
     """``(..., K, F) -> (..., K + 1)``: the Q-values of ``q`` with every action whose predicted
@@ -119,14 +121,9 @@ class RiskLearner:
     def update(self, batch: dict[str, torch.Tensor]) -> float:
         b = {key: v.to(self.device) for key, v in batch.items()}
         loss = risk_loss(self.risk(b["obs"]), b["n"], b["k"])
-        if not torch.isfinite(loss):
-            raise FloatingPointError(f"non-finite risk-head loss {loss.item()} at update "
-                                     f"{self.n_updates}; lower lr or set grad_clip")
-        self.optimizer.zero_grad(set_to_none=True)
-        loss.backward()
-        if self.grad_clip is not None:
-            nn.utils.clip_grad_norm_(self.risk.parameters(), self.grad_clip)
-        self.optimizer.step()
+        gradient_step(loss, self.optimizer, self.risk, self.grad_clip,
+                      f"risk-head loss {loss.item()} at update {self.n_updates}; lower lr "
+                      "or set grad_clip")
         self.n_updates += 1
         return float(loss.detach())
 
