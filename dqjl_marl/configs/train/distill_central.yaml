@@ -3,11 +3,13 @@
 # exploration set come from the planner (candidates none|safe|next, belief=reported,
 # deadlock_cost=2000; dqjl_marl/train/dqfd.py PLANNER_TEACHER). The planner decides every
 # training step, so a run takes ~30-60 min on the 2-core machine (best_central: <= 10).
-# Experimental, not yet reliable: its best run so far (seed 0, these settings) collides in
-# 1.7-5% of held-out episodes; the network issues the teacher's pipelined pull-overs where the
-# teacher would wait, and neither observation=reported nor a more cautious teacher
-# (teacher={collision_cost: 10000}) removed that (docs/results_learning.md, research log,
-# "Session 6: a stronger teacher", "Session 7" and "Session 8").
+# Experimental: the network issues the teacher's pipelined pull-overs where the teacher would
+# wait (the Q-network alone collides in 6-10% of held-out episodes), and neither
+# observation=reported nor a more cautious teacher removed that (docs/results_learning.md,
+# research log, "Session 6: a stronger teacher", "Session 7", "Session 8"). The learned risk
+# head (risk_head: true, trained on the teacher's rollout outcomes) masks most of them:
+# 1.8-2.0% collisions at risk_tau 0.05, 0.8-1.0% when the same weights are evaluated at 0.02
+# ("Session 9"); the evaluated policy is still the network alone.
 # `dqjl train --config distill_central [scenario=paper] [seed=1] [key=value ...]`. Every key is required.
 recipe: distill               # recipe name in tables and figures
 algorithm: dqfd               # the learning-recipe trainer (dqjl_marl/train/dqfd.py)
@@ -33,7 +35,7 @@ target_update: 500            # hard target update every this many gradient step
 grad_clip: 10.0               # max gradient norm, or null
 demo_policy: planner          # demonstrator: planner | safe_sequential | none (no demonstrations)
 teacher: {}                   # planner options on top of dqfd.PLANNER_TEACHER (demo_policy planner only), e.g. {collision_cost: 10000}
-risk_head: false              # a learned risk head masks actions it predicts to collide (demo_policy planner only; dqjl_marl/train/risk_head.py)
+risk_head: true               # a learned risk head masks actions it predicts to collide (demo_policy planner only; dqjl_marl/train/risk_head.py)
 risk_tau: 0.05                # risk_head: actions with predicted collision probability above this are masked (nobody never is)
 demo_transitions: 20000       # transitions of demonstrator episodes kept in replay for good (0: none)
 demo_ratio: 0.25              # share of each batch drawn from the demonstrations
