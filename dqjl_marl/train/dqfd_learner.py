@@ -13,7 +13,7 @@ from torch import nn
 from dqjl_marl.core.params import Params
 from dqjl_marl.train.networks import QNetwork
 from dqjl_marl.train.set_networks import make_set_network
-from dqjl_marl.train.updaters import masked_values
+from dqjl_marl.train.updaters import gradient_step, masked_values
 
 
 def make_network(cfg: Any, params: Params) -> nn.Module:
@@ -34,20 +34,6 @@ def make_model(cfg: Any, params: Params) -> nn.Module:
     from dqjl_marl.train.risk_head import RiskMaskedQ
 
     return RiskMaskedQ(make_network(cfg, params), make_network(cfg, params), cfg.risk_tau)
-
-
-def gradient_step(loss: torch.Tensor, optimizer: torch.optim.Optimizer, module: nn.Module,
-                  grad_clip: float | None, what: str) -> None:
-    """One optimizer step on ``loss`` (gradients clipped at ``grad_clip``, if set); a
-    non-finite loss raises ``FloatingPointError("non-finite " + what)`` before any change.
-    Shared by the Q-network's updater and the risk head's learner."""
-    if not torch.isfinite(loss):
-        raise FloatingPointError(f"non-finite {what}")
-    optimizer.zero_grad(set_to_none=True)
-    loss.backward()
-    if grad_clip is not None:
-        nn.utils.clip_grad_norm_(module.parameters(), grad_clip)
-    optimizer.step()
 
 
 def demo_loss(kind: str, q: torch.Tensor, mask: torch.Tensor, expert: torch.Tensor,

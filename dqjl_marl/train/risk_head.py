@@ -20,7 +20,7 @@ import numpy as np
 import torch
 from torch import nn
 
-from dqjl_marl.train.dqfd_learner import gradient_step
+from dqjl_marl.train.updaters import gradient_step
 
 
 class RiskMaskedQ(nn.Module):

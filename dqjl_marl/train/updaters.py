@@ -39,6 +39,21 @@ def make_optimizer(params, lr: float) -> torch.optim.Optimizer:
         return torch.optim.Adam(params, lr=lr)
 
 
+def gradient_step(loss: torch.Tensor, optimizer: torch.optim.Optimizer, module: nn.Module,
+                  grad_clip: float | None, what: str) -> None:
+    """One optimizer step on ``loss`` (gradients clipped at ``grad_clip``, if set); a
+    non-finite loss raises ``FloatingPointError("non-finite " + what)`` before any change.
+    Shared by the learning recipe's Q-network updater (:mod:`~dqjl_marl.train.dqfd_learner`) and
+    its risk head's learner (:mod:`~dqjl_marl.train.risk_head`)."""
+    if not torch.isfinite(loss):
+        raise FloatingPointError(f"non-finite {what}")
+    optimizer.zero_grad(set_to_none=True)
+    loss.backward()
+    if grad_clip is not None:
+        nn.utils.clip_grad_norm_(module.parameters(), grad_clip)
+    optimizer.step()
+
+
 _TINY = torch.tensor([1e-38])
 
 
