@@ -71,7 +71,6 @@ import torch
 
 from dqjl_marl import core
 from dqjl_marl.policies import rollout
-from dqjl_marl.policies.rules import to_central_action
 from dqjl_marl.suites import load_suite
 from dqjl_marl.train import dqfd
 from dqjl_marl.train.dqfd_learner import _valid_mask
@@ -119,52 +118,17 @@ def save(out: str, rows: dict, it: int, steps: int, every: int, t0: float) -> No
         print(f"{it + 1} steps ({time.perf_counter() - t0:.0f} s)", flush=True)
 
 
-class _Recorder:
-    """Wraps the teacher's planner: after each call, the per-action rollout and collision
-    counts ``(B, K + 1)`` of the rows it planned."""
-
-    def __init__(self, seed: int) -> None:
-        from dqjl_marl.policies.planner import Planner
-
-        self.planner = Planner(**dqfd.PLANNER_TEACHER)
-        self.planner.rng = np.random.default_rng(seed)
-        calls = []
-        inner = self.planner._scores
-
-        def scores(state, params, cands, rows, M, prior):
-            out = inner(state, params, cands, rows, M, prior)
-            calls.append((rows, cands, self.planner.last_hits))
-            return out
-
-        self.planner._scores = scores
-        self.calls = calls
-
-    def __call__(self, s, p):
-        self.calls.clear()
-        instr = self.planner(s, p)
-        B = s.batch_size
-        n = np.zeros((B, p.K + 1))
-        k = np.zeros((B, p.K + 1))
-        for rows, cands, hits in self.calls:
-            for c in range(cands.shape[0]):
-                full = np.zeros((B, p.K), dtype=bool)
-                full[rows] = cands[c]
-                a = to_central_action(s, full)[rows]
-                n[rows, a] += hits.shape[2]
-                k[rows, a] += hits[:, c].sum(axis=1)
-        return to_central_action(s, instr), n, k
-
-
 def collect_risk(seed: int, steps: int, out: str) -> None:
     p = core.load_preset("realistic")
     rng = np.random.default_rng(seed)
-    teacher = _Recorder(seed + 1000)
+    teacher = dqfd.PlannerTeacher(np.random.default_rng(seed + 1000), record=True)
     s = core.sample(p, core.keys_from_generator(rng, B))
     rows: dict[str, list] = {"obs": [], "action": [], "mask": [], "n": [], "k": []}
     t0 = time.perf_counter()
     for it in range(steps):
         mask = core.observation.action_mask(s)
-        a, n, k = teacher(s, p)
+        a = teacher(s, p)
+        n, k = teacher.counts
         live = ~s.done
         for key, v in (("obs", core.observation.central(s)), ("action", a), ("mask", mask),
                        ("n", n), ("k", k)):

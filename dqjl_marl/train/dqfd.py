@@ -70,6 +70,7 @@ from dqjl_marl.train.seeding import seed_everything
 from dqjl_marl.train.seq_replay import SeqReplay
 from dqjl_marl.train.teachers import (  # noqa: F401 (re-exported)
     PLANNER_TEACHER,
+    PlannerTeacher,
     check_teacher,
     demonstrator_actions,
     make_teacher,

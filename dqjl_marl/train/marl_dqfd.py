@@ -399,12 +399,12 @@ class MarlDQfDTrainer(Trainer):
         # A kill between a validation row and its checkpoint leaves a row the resumed run
         # writes again: cut validation.csv back to what the checkpoint saw (older checkpoints
         # did not record it).
-        self.val_offset = int(data["counters"].get("val_offset", -1))
+        offset = data["counters"].get("val_offset")
         path = self.run_dir / "validation.csv"
-        if self.val_offset >= 0 and path.is_file() and path.stat().st_size > self.val_offset:
+        if offset is not None and path.is_file() and path.stat().st_size > offset:
             with path.open("r+") as fh:
-                fh.truncate(self.val_offset)
-        self.val_offset = max(self.val_offset, 0)
+                fh.truncate(offset)
+        self.val_offset = 0 if offset is None else int(offset)
 
     # --- the end: the final evaluation also runs the demonstrator ---------------------------
     def _eval_name(self) -> str:

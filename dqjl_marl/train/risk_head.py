@@ -5,8 +5,8 @@ times at each decision and sees which rollouts collide (:class:`~dqjl_marl.train
 PlannerTeacher` ``counts``). A distilled Q-network copies the teacher's choices but not that
 knowledge: its fatal pipelined pull-overs are actions the teacher's rollouts rate 20-100% risky
 (docs/results_learning.md, research log, "Session 8"). The risk head is a second network of the
-Q-network's shape, trained online on those outcomes with a binomial cross-entropy (each state's
-``k`` collisions out of ``n`` rollouts per action); the recipe's greedy action is the masked
+Q-network's shape, trained online on those outcomes (:func:`risk_loss`: the cross-entropy
+against each labelled action's collision share ``k / n``); the recipe's greedy action is the masked
 argmax of the Q-values over the actions whose predicted collision probability is at most
 ``risk_tau`` (nobody is never masked). Both parts are learned networks saved in one model
 (:class:`RiskMaskedQ`): at evaluation nothing else decides.
