@@ -283,6 +283,21 @@ class Planner(Policy):
         out[sel] = np.where(score2[:, 1] > score2[:, 0], choice[sel], i_base)
         return out
 
+    def collision_hits(self, state: State, params: Params, rows: np.ndarray,
+                       instructions: np.ndarray, samples: int) -> np.ndarray:
+        """``(S, samples)`` bool: whether each of ``samples`` rollouts of ``state`` row
+        ``rows[i]`` that first applies ``instructions[i]`` ``(S, K)`` and then follows
+        ``safe_sequential`` for the rest of the horizon collides (the rollouts the planner
+        scores a candidate with, drawn from :attr:`rng`; ``rows`` may repeat). Not logged in
+        :attr:`hit_log`."""
+        log, self.hit_log = self.hit_log, None
+        try:
+            self._scores(state, params, instructions[None], np.asarray(rows), int(samples),
+                         np.zeros(1))
+        finally:
+            self.hit_log = log
+        return self.last_hits[:, 0]
+
     def _scores(self, state, params, cands, rows, M, prior) -> np.ndarray:
         """``(R, C)`` mean rollout scores of the candidates ``cands`` ``(C, R, K)``."""
         C, R, K = cands.shape

@@ -31,9 +31,8 @@ adds are the ingredients of the learning issue, each one switchable in the recip
    the rows it reads (``observation``): the paper's ``central`` ``[x, y, v, z, b*, l]``, or
    ``reported``, which adds the flag a connected vehicle reports once its driver has reacted
    (what the planner teacher's ``belief=reported`` knows; docs/model.md §6); and, with the
-   planner teacher, a learned **risk head** (``risk_head``, ``risk_tau``;
-   :mod:`dqjl_marl.train.risk_head`) trained on the teacher's rollout collisions, which masks
-   the actions it predicts to collide with probability above ``risk_tau``.
+   planner teacher, a learned **risk head** (``risk_head``, ``risk_tau``, ``risk_verify``;
+   :mod:`dqjl_marl.train.risk_head`) trained on the teacher's rollouts, masking risky actions.
 
 At evaluation only the greedy network acts (``QPolicy``: masked argmax over the valid actions):
 no demonstrator, shield or guide is in the loop. Rewards are multiplied by ``reward_scale``
@@ -153,6 +152,7 @@ class DQfDConfig:
     teacher: Any
     risk_head: bool
     risk_tau: float
+    risk_verify: int
     demo_transitions: int
     demo_ratio: float
     demo_loss: Literal["margin", "ce"]
@@ -179,7 +179,8 @@ class DQfDConfig:
     progress: bool
 
     LEGACY_DEFAULTS: ClassVar[dict[str, Any]] = {"observation": "central", "teacher": {},
-                                                 "risk_head": False, "risk_tau": 0.05}
+                                                 "risk_head": False, "risk_tau": 0.05,
+                                                 "risk_verify": 0}
     """Keys added after the first runs, with the value those runs trained with (a run folder
     written before them loads, evaluates and resumes as trained)."""
 
@@ -199,6 +200,8 @@ class DQfDConfig:
         need(not self.risk_head or self.demo_policy == "planner", "risk_head",
              "false unless demo_policy is planner (its labels are the planner's rollouts)")
         need(0.0 < self.risk_tau < 1.0, "risk_tau", "in (0, 1)")
+        need(self.risk_verify == 0 or (self.risk_verify >= 1 and self.risk_head),
+             "risk_verify", "0, or >= 1 rollouts with risk_head true")
 
 
 def is_dqfd_mapping(data: Any) -> bool:
@@ -390,6 +393,9 @@ class DQfDTrainer(cdqn.CentralDQNTrainer):
         actions = cdqn.greedy_actions(self.q_values, obs, mask)
         # The demonstrator's action of this state, computed once: labels, guide, exploration.
         demo = self.teacher(s, p)
+        if self.risk is not None and cfg.risk_verify:  # label the student's own choices
+            raw = cdqn.greedy_actions(lambda o: self.model.q(o.to(self.device)).cpu(), obs, mask)
+            self.teacher.verify(s, p, np.stack([actions, raw]), cfg.risk_verify)
         self._keep_risk_labels(obs)
         explores = u[:B] < eps
         if explores.any():

@@ -108,6 +108,24 @@ class PlannerTeacher:
             self.counts = rollout_counts(state, self.planner.hit_log)
         return to_central_action(state, instr)
 
+    def verify(self, state: State, params: Params, actions: np.ndarray, samples: int) -> None:
+        """Add ``samples`` rollouts to :attr:`counts` (of the last call, on the same ``state``)
+        for every live row's scalar action in ``actions`` ``(J, B)`` that is not nobody and has
+        fewer than ``samples`` rollouts there yet (the recipe's ``risk_verify``: the student's
+        own greedy actions, which the teacher's first stage rolls out 8 times or not at all)."""
+        n, k = self.counts
+        K = state.n_slots
+        pairs = {(b, int(a)) for row in np.atleast_2d(actions) for b, a in enumerate(row)
+                 if a != K and not state.done[b] and n[b, a] < samples}
+        if not pairs:
+            return
+        rows, acts = (np.array(v, dtype=np.int64) for v in zip(*sorted(pairs), strict=True))
+        instr = np.zeros((rows.size, K), dtype=bool)
+        instr[np.arange(rows.size), acts] = True
+        hits = self.planner.collision_hits(state, params, rows, instr, samples)
+        np.add.at(n, (rows, acts), samples)
+        np.add.at(k, (rows, acts), hits.sum(axis=1))
+
 
 def rollout_counts(state: State, hit_log: list) -> tuple[np.ndarray, np.ndarray]:
     """``(n, k)`` ``(B, K + 1)`` rollouts and collisions per row and scalar action from a

@@ -359,16 +359,18 @@ def test_smoke_run_trains_evaluates_and_loads_as_a_policy(tmp_path, extra):
         cfg = run / "config.yaml"
         cfg.write_text("".join(ln for ln in cfg.read_text().splitlines(keepends=True)
                                if not ln.startswith(("observation:", "teacher:", "risk_head:",
-                                                     "risk_tau:"))))
+                                                     "risk_tau:", "risk_verify:"))))
         old = load_policy(run)
         assert old.model.observation == "central"
         assert dqfd.load_run_config(run).teacher == {}
         assert dqfd.load_run_config(run).risk_head is False
+        assert dqfd.load_run_config(run).risk_verify == 0
         assert np.array_equal(old.actions(s), want)
 
 
 @pytest.mark.parametrize("extra", [[], ["demo_policy=planner"], [
-    "demo_policy=planner", "risk_head=true", "teacher={n_samples: 4, verify_samples: 8}"]])
+    "demo_policy=planner", "risk_head=true", "risk_verify=8",
+    "teacher={n_samples: 4, verify_samples: 8}"]])
 def test_resume_gives_the_uninterrupted_run(tmp_path, extra):
     """(With the planner teacher the run also depends on its rollouts' stream, which the
     checkpoint carries.)"""

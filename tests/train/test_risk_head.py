@@ -21,6 +21,7 @@ TINY = [
     "demo_transitions=80", "pretrain_updates=3", "eval_episodes=4", "checkpoint_every=3",
     "progress=false", "eps_steps=200", "loss_log_every=5", "embed_dim=8",
     "demo_policy=planner", "teacher={n_samples: 4, verify_samples: 8}", "risk_head=true",
+    "risk_verify=8",
 ]
 
 
@@ -103,6 +104,49 @@ def test_planner_teacher_counts_are_its_rollouts():
     assert seen > 0
 
 
+def test_verify_adds_rollouts_of_the_students_actions_where_the_teacher_ran_few():
+    """``risk_verify``: ``samples`` more rollouts, counted for each live row's given scalar
+    action that is not nobody and has fewer than ``samples`` rollouts (an action given twice is
+    rolled out once), recounted from a planner with the same stream; nothing else changes."""
+    p, s = _states(n=24)
+    opts = {"n_samples": 4, "verify_samples": 8}
+    teacher = dqfd.make_teacher("planner", np.random.default_rng(3), opts, record=True)
+    ref = Planner(**{**dqfd.PLANNER_TEACHER, **opts})
+    ref.rng = np.random.default_rng(3)
+    rng = np.random.default_rng(0)
+    K, samples, checked = p.K, 6, 0
+    for _ in range(25):
+        ref(s, p)
+        teacher(s, p)
+        n0, k0 = (c.copy() for c in teacher.counts)
+        mask = core.observation.action_mask(s)
+        acts = np.stack([np.array([rng.choice(np.nonzero(m)[0]) for m in mask])
+                         for _ in range(2)])
+        acts[1, ::3] = acts[0, ::3]  # the same action twice: one set of rollouts
+        teacher.verify(s, p, acts, samples)
+        n, k = teacher.counts
+        want = sorted({(b, int(a)) for a_row in acts for b, a in enumerate(a_row)
+                       if a != K and not s.done[b] and n0[b, a] < samples})
+        hn, hk = n0.copy(), k0.copy()
+        if want:
+            rows = np.array([b for b, _ in want])
+            cols = np.array([a for _, a in want])
+            instr = np.zeros((len(want), K), dtype=bool)
+            instr[np.arange(len(want)), cols] = True
+            hits = ref.collision_hits(s, p, rows, instr, samples)
+            assert hits.shape == (len(want), samples)
+            for j, (b, a) in enumerate(want):
+                hn[b, a] += samples
+                hk[b, a] += hits[j].sum()
+            checked += len(want)
+        assert np.array_equal(n, hn) and np.array_equal(k, hk)
+        assert (n[:, K] == n0[:, K]).all() and (k <= n).all()
+        s, _ = core.step(s, core.central_instructions(s, acts[0]), p)
+        if s.done.all():
+            break
+    assert checked > 0
+
+
 def test_risk_replay_keeps_the_rolled_out_rows_and_round_trips():
     buf = RiskReplay(5, (3, 6), 4, seed=0)
     obs = np.arange(4 * 18, dtype=np.float32).reshape(4, 3, 6)
@@ -131,6 +175,11 @@ def test_bad_risk_values_name_the_key():
     for tau in (0.0, 1.0):
         with pytest.raises(ConfigError, match=r"'risk_tau'.*\(0, 1\)"):
             load_config("distill_central", {"risk_tau": tau})
+    with pytest.raises(ConfigError, match=r"'risk_verify'.*with risk_head true"):
+        load_config("best_central", {"risk_verify": 8})
+    with pytest.raises(ConfigError, match=r"'risk_verify'.*>= 1 rollouts"):
+        load_config("distill_central", {"risk_verify": -1})
+    assert load_config("distill_central", {"risk_verify": 32}).risk_verify == 32
 
 
 def test_smoke_run_learns_a_risk_head_that_masks_the_greedy_action(tmp_path):

@@ -37,6 +37,7 @@ demo_policy: planner          # demonstrator: planner | safe_sequential | none (
 teacher: {}                   # planner options on top of dqfd.PLANNER_TEACHER (demo_policy planner only), e.g. {collision_cost: 10000}
 risk_head: true               # a learned risk head masks actions it predicts to collide (demo_policy planner only; dqjl_marl/train/risk_head.py)
 risk_tau: 0.05                # risk_head: actions with predicted collision probability above this are masked (nobody never is)
+risk_verify: 0                # risk_head: this many rollouts of the student's greedy action (with and without the mask) where the teacher ran fewer (0: off)
 demo_transitions: 20000       # transitions of demonstrator episodes kept in replay for good (0: none)
 demo_ratio: 0.25              # share of each batch drawn from the demonstrations
 demo_loss: ce                 # demonstration loss: ce (masked cross-entropy of the Q-values) | margin (DQfD's large margin)
