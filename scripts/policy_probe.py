@@ -12,7 +12,10 @@ The scenarios: every ``k``-th ``paper_grid`` one (an integer), or ``SUITE:N``, t
 a suite. A spec is anything ``dqjl evaluate -p`` takes (a registry name with options, or a run
 folder; ``RUN:last`` picks the run's ``last`` checkpoint); for a run with a risk head
 (``risk_head: true``), ``@tau=X`` evaluates its network with the risk threshold ``X`` and ``@q``
-its Q-network without the risk head (the ablation on the same weights).
+its Q-network without the risk head (the ablation on the same weights). ``ens:RUN+RUN+...``
+(risk-head runs) is their ensemble: the mean of the Q-values, masked where the mean predicted
+collision probability exceeds ``tau`` (the first run's, or ``@tau=X``); a probe of whether the
+heads' seed-to-seed noise sets the collision / EMV frontier, not a shipped policy.
 """
 
 from __future__ import annotations
@@ -22,6 +25,7 @@ import time
 from pathlib import Path
 
 import numpy as np
+import torch
 
 from dqjl_marl import core
 from dqjl_marl.policies import rollout
@@ -41,12 +45,40 @@ def scenarios(which: str, params):
     return suite.build(np.arange(min(int(n), len(suite))), params=params)
 
 
+class _Mean(torch.nn.Module):
+    """The mean of several networks' outputs; with ``logit`` the logit of their mean
+    sigmoid (the mean predicted probability)."""
+
+    def __init__(self, parts: list, logit: bool) -> None:
+        super().__init__()
+        self.parts, self.logit = torch.nn.ModuleList(parts), logit
+        self.n_slots = parts[0].n_slots
+        self.observation = getattr(parts[0], "observation", "central")
+
+    def forward(self, obs: torch.Tensor) -> torch.Tensor:
+        out = torch.stack([p(obs) for p in self.parts])
+        return torch.logit(torch.sigmoid(out).mean(0), eps=1e-7) if self.logit else out.mean(0)
+
+
+def ensemble(runs: list[str]):
+    """``ens:RUN+RUN+...``: the risk-masked mean of the runs' networks (module docstring)."""
+    from dqjl_marl.train.qpolicy import QPolicy
+    from dqjl_marl.train.risk_head import RiskMaskedQ
+
+    models = [resolve_policy(r).model for r in runs]
+    model = RiskMaskedQ(_Mean([m.q for m in models], False), _Mean([m.risk for m in models], True),
+                        models[0].tau)
+    return QPolicy(model, name="ens")
+
+
 def policy(spec: str):
     """A policy from a spec (see the module docstring)."""
     from dqjl_marl.train.qpolicy import QPolicy
 
     spec, _, variant = spec.partition("@")
-    if spec.endswith(":last") and Path(spec[:-5]).is_dir():
+    if spec.startswith("ens:"):
+        pol = ensemble(spec[4:].split("+"))
+    elif spec.endswith(":last") and Path(spec[:-5]).is_dir():
         pol = load_policy(Path(spec[:-5]), "last")
     else:
         pol = resolve_policy(spec)

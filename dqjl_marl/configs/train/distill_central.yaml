@@ -7,9 +7,11 @@
 # wait (the Q-network alone collides in 6-10% of held-out episodes), and neither
 # observation=reported nor a more cautious teacher removed that (docs/results_learning.md,
 # research log, "Session 6: a stronger teacher", "Session 7", "Session 8"). The learned risk
-# head (risk_head: true, trained on the teacher's rollout outcomes) masks most of them:
-# 1.8-2.0% collisions at risk_tau 0.05, 0.8-1.0% when the same weights are evaluated at 0.02
-# ("Session 9"); the evaluated policy is still the network alone.
+# head (risk_head: true, trained on the teacher's rollout outcomes) masks most of them. Trained
+# and evaluated at risk_tau 0.02, with the student's own greedy actions verified by 32 teacher
+# rollouts (risk_verify), three seeds collide in 0.4-0.8% of the full paper_grid under
+# realistic and beat safe_sequential's return, with the EMV 0.1-2.5% slower than siren
+# ("Session 10"); the evaluated policy is still the network alone.
 # `dqjl train --config distill_central [scenario=paper] [seed=1] [key=value ...]`. Every key is required.
 recipe: distill               # recipe name in tables and figures
 algorithm: dqfd               # the learning-recipe trainer (dqjl_marl/train/dqfd.py)
@@ -36,8 +38,8 @@ grad_clip: 10.0               # max gradient norm, or null
 demo_policy: planner          # demonstrator: planner | safe_sequential | none (no demonstrations)
 teacher: {}                   # planner options on top of dqfd.PLANNER_TEACHER (demo_policy planner only), e.g. {collision_cost: 10000}
 risk_head: true               # a learned risk head masks actions it predicts to collide (demo_policy planner only; dqjl_marl/train/risk_head.py)
-risk_tau: 0.05                # risk_head: actions with predicted collision probability above this are masked (nobody never is)
-risk_verify: 0                # risk_head: this many rollouts of the student's greedy action (with and without the mask) where the teacher ran fewer (0: off)
+risk_tau: 0.02                # risk_head: actions with predicted collision probability above this are masked (nobody never is)
+risk_verify: 32               # risk_head: this many rollouts of the student's greedy action (with and without the mask) where the teacher ran fewer (0: off)
 demo_transitions: 20000       # transitions of demonstrator episodes kept in replay for good (0: none)
 demo_ratio: 0.25              # share of each batch drawn from the demonstrations
 demo_loss: ce                 # demonstration loss: ce (masked cross-entropy of the Q-values) | margin (DQfD's large margin)
