@@ -65,7 +65,10 @@ def ensemble(runs: list[str]):
     from dqjl_marl.train.qpolicy import QPolicy
     from dqjl_marl.train.risk_head import RiskMaskedQ
 
-    models = [resolve_policy(r).model for r in runs]
+    models = [getattr(resolve_policy(r), "model", None) for r in runs]
+    if not all(isinstance(m, RiskMaskedQ) for m in models):
+        raise SystemExit(f"ens: {'+'.join(runs)}: every run must have a risk head "
+                         "(risk_head: true)")
     model = RiskMaskedQ(_Mean([m.q for m in models], False), _Mean([m.risk for m in models], True),
                         models[0].tau)
     return QPolicy(model, name="ens")
