@@ -15,7 +15,9 @@ folder; ``RUN:last`` picks the run's ``last`` checkpoint); for a run with a risk
 its Q-network without the risk head (the ablation on the same weights). ``ens:RUN+RUN+...``
 (risk-head runs) is their ensemble: the mean of the Q-values, masked where the mean predicted
 collision probability exceeds ``tau`` (the first run's, or ``@tau=X``); a probe of whether the
-heads' seed-to-seed noise sets the collision / EMV frontier, not a shipped policy.
+heads' seed-to-seed noise sets the collision / EMV frontier, not a shipped policy; ``ensq:``
+averages the Q-values only (masked by the first run's risk head), ``ensr:`` the risks only
+(the first run's Q-values), to tell which half of the ensemble moves the frontier.
 """
 
 from __future__ import annotations
@@ -60,18 +62,30 @@ class _Mean(torch.nn.Module):
         return torch.logit(torch.sigmoid(out).mean(0), eps=1e-7) if self.logit else out.mean(0)
 
 
-def ensemble(runs: list[str]):
-    """``ens:RUN+RUN+...``: the risk-masked mean of the runs' networks (module docstring)."""
+def ensemble(runs: list[str], part: str = "both"):
+    """``ens:RUN+RUN+...``: the risk-masked mean of the runs' networks (module docstring);
+    ``part`` ``q`` (``ensq:``) averages the Q-values only (the first run's risk head masks),
+    ``risk`` (``ensr:``) the predicted risks only (the first run's Q-values)."""
     from dqjl_marl.train.qpolicy import QPolicy
     from dqjl_marl.train.risk_head import RiskMaskedQ
 
-    models = [getattr(resolve_policy(r), "model", None) for r in runs]
+    models = [getattr(_load(r), "model", None) for r in runs]
     if not all(isinstance(m, RiskMaskedQ) for m in models):
         raise SystemExit(f"ens: {'+'.join(runs)}: every run must have a risk head "
                          "(risk_head: true)")
-    model = RiskMaskedQ(_Mean([m.q for m in models], False), _Mean([m.risk for m in models], True),
-                        models[0].tau)
-    return QPolicy(model, name="ens")
+    q = _Mean([m.q for m in models], False) if part != "risk" else models[0].q
+    risk = _Mean([m.risk for m in models], True) if part != "q" else models[0].risk
+    return QPolicy(RiskMaskedQ(q, risk, models[0].tau), name="ens")
+
+
+def _load(spec: str):
+    """A registry policy or a run folder's ``best`` (``RUN:last``: its ``last``)."""
+    if spec.endswith(":last") and Path(spec[:-5]).is_dir():
+        return load_policy(Path(spec[:-5]), "last")
+    return resolve_policy(spec)
+
+
+ENSEMBLES = {"ens": "both", "ensq": "q", "ensr": "risk"}
 
 
 def policy(spec: str):
@@ -79,12 +93,11 @@ def policy(spec: str):
     from dqjl_marl.train.qpolicy import QPolicy
 
     spec, _, variant = spec.partition("@")
-    if spec.startswith("ens:"):
-        pol = ensemble(spec[4:].split("+"))
-    elif spec.endswith(":last") and Path(spec[:-5]).is_dir():
-        pol = load_policy(Path(spec[:-5]), "last")
+    head, _, members = spec.partition(":")
+    if head in ENSEMBLES:
+        pol = ensemble(members.split("+"), ENSEMBLES[head])
     else:
-        pol = resolve_policy(spec)
+        pol = _load(spec)
     if variant == "q":
         return QPolicy(pol.model.q, name=pol.name + "@q")
     if variant.startswith("tau="):

@@ -1,0 +1,157 @@
+"""Research probe: is the risk head's estimation noise what sets the collision / EMV frontier of
+``distill_central``? (docs/results_learning.md, research log, "Session 11".)
+
+Refits ``K`` risk heads of the run's shape from fresh initialisations, each on its own
+bootstrap resample of the run's risk replay (the teacher's rollout counts stored in the
+checkpoint), on 90% of the replay rows; reports the held-out 10%'s risk loss for the run's own
+head, each refit head and their mean probability, and evaluates the run's Q-network masked by
+the run's head and by the refit ensemble (mean, or max, of the heads' probabilities) on a
+scenario set at several thresholds.
+
+    python scripts/risk_refit.py RUN[:last] K UPDATES SCENARIOS TAU[,TAU...] [OUT.pt]
+    python scripts/risk_refit.py RUN0+RUN1+RUN2 2 12000 heldout:500 0.05 [OUT.pt] [--first]
+
+``SCENARIOS`` as in ``scripts/policy_probe.py`` (``heldout:500``, or every k-th paper_grid
+scenario). With several runs (``RUN0+RUN1+...``) the heads fit on the union of their risk
+replays and every run's Q-network is evaluated masked by their mean (``--first``: the first
+run's only). The refit heads are saved to ``OUT.pt`` (default
+``RUN0/risk_refit_[<n>runs_]K<K>_<checkpoint>.pt``); an existing file of that name is loaded
+instead of refitting (with the union in the order it was fit).
+"""
+
+from __future__ import annotations
+
+import copy
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from dqjl_marl import core
+from dqjl_marl.policies import rollout
+from dqjl_marl.train.qpolicy import QPolicy
+from dqjl_marl.train.resolve import resolve_policy
+from dqjl_marl.train.risk_head import RiskMaskedQ, risk_loss
+
+sys.path.insert(0, str(Path(__file__).parent))
+from policy_probe import policy, scenarios
+
+
+class _Combined(torch.nn.Module):
+    """The logit of the mean (or max) of the heads' predicted probabilities."""
+
+    def __init__(self, heads: list, how: str) -> None:
+        super().__init__()
+        self.heads, self.how = torch.nn.ModuleList(heads), how
+
+    def forward(self, obs: torch.Tensor) -> torch.Tensor:
+        p = torch.sigmoid(torch.stack([h(obs) for h in self.heads]))
+        p = p.mean(0) if self.how == "mean" else p.amax(0)
+        return torch.logit(p, eps=1e-7)
+
+
+def refit(model: RiskMaskedQ, replay: dict, k: int, updates: int, seed: int):
+    """``k`` fresh heads, each on a bootstrap resample of 90% of the rows; the other 10%."""
+    n_rows = int(replay["filled"])
+    obs, n, kk = replay["obs"][:n_rows], replay["n"][:n_rows], replay["k"][:n_rows]
+    g = torch.Generator().manual_seed(seed)
+    perm = torch.randperm(n_rows, generator=g)
+    val, train = perm[: n_rows // 10], perm[n_rows // 10:]
+    heads = []
+    for i in range(k):
+        torch.manual_seed(seed + 100 + i)
+        head = copy.deepcopy(model.risk)
+        for m in head.modules():
+            if m is not head and hasattr(m, "reset_parameters"):
+                m.reset_parameters()
+        boot = train[torch.randint(train.numel(), (train.numel(),), generator=g)]
+        opt = torch.optim.Adam(head.parameters(), lr=1e-3)
+        t = time.perf_counter()
+        head.train()
+        for u in range(updates):
+            if u % 2000 == 0 and i == 0:
+                print(f"  head 0 at {u} updates: val loss {val_loss(head, replay, val):.4f}",
+                      flush=True)
+            b = boot[torch.randint(boot.numel(), (128,), generator=g)]
+            loss = risk_loss(head(obs[b]), n[b], kk[b])
+            opt.zero_grad()
+            loss.backward()
+            torch.nn.utils.clip_grad_norm_(head.parameters(), 10.0)
+            opt.step()
+        head.eval()
+        heads.append(head)
+        print(f"head {i}: {updates} updates in {time.perf_counter() - t:.0f} s", flush=True)
+    return heads, val
+
+
+def val_loss(net, replay, val) -> float:
+    with torch.no_grad():
+        return float(risk_loss(net(replay["obs"][val]), replay["n"][val], replay["k"][val]))
+
+
+def main(runs: str, k: int, updates: int, which: str, taus: str, out: str | None,
+         first: bool = False) -> None:
+    """``runs``: ``RUN[:last]`` or ``RUN+RUN+...`` (the heads fit on the union of their risk
+    replays; every run's Q-network is evaluated with the refit heads, with ``first`` the first
+    run's only)."""
+    torch.set_num_threads(1)
+    members = runs.split("+")
+    datas = []
+    for run in members:
+        run_dir, _, ck = run.partition(":")
+        datas.append(torch.load(Path(run_dir) / "checkpoints" / f"{ck or 'best'}.pt",
+                                map_location="cpu", weights_only=False))
+    models = [policy(run).model for run in members]
+    base = models[0]
+    run_dir, _, ck = members[0].partition(":")
+    tag = f"{len(members)}runs_" if len(members) > 1 else ""
+    out_path = Path(out or Path(run_dir) / f"risk_refit_{tag}K{k}_{ck or 'best'}.pt")
+    saved = torch.load(out_path, map_location="cpu", weights_only=False) \
+        if out_path.exists() else None
+    order = saved.get("members", members) if saved else members  # the fit's union order
+    reps = [datas[members.index(r)]["risk"]["replay"] for r in order]
+    replay = {key: torch.cat([r[key][: int(r["filled"])] for r in reps])
+              for key in ("obs", "n", "k")}
+    replay["filled"] = sum(int(r["filled"]) for r in reps)
+    if saved:
+        heads = []
+        for sd in saved["heads"]:
+            h = copy.deepcopy(base.risk)
+            h.load_state_dict(sd)
+            heads.append(h.eval())
+        val = saved["val"]
+    else:
+        heads, val = refit(base, replay, k, updates, seed=int(datas[0]["config"]["seed"]))
+        torch.save({"heads": [h.state_dict() for h in heads], "val": val, "members": members},
+                   out_path)
+    print(f"val loss ({val.numel()} of {replay['filled']} rows): run heads "
+          + ", ".join(f"{val_loss(m.risk, replay, val):.4f}" for m in models) + "; refit "
+          + ", ".join(f"{val_loss(h, replay, val):.4f}" for h in heads)
+          + f"; mean {val_loss(_Combined(heads, 'mean'), replay, val):.4f}", flush=True)
+
+    params = core.load_preset(datas[0]["config"]["scenario"])
+    state = scenarios(which, params)
+    _, siren, _ = rollout(params, resolve_policy("siren"), state, seed=0)
+    for tau in [float(x) for x in taus.split(",")]:
+        for run, model in list(zip(members, models, strict=True))[: 1 if first else None]:
+            masks = [("mean", _Combined(heads, "mean"))]
+            if len(members) == 1:  # pooled: the runs' own heads are policy_probe's RUN@tau=X
+                masks = [("run", model.risk), *masks, ("max", _Combined(heads, "max"))]
+            for name, risk in masks:
+                t = time.perf_counter()
+                pol = QPolicy(RiskMaskedQ(model.q, risk, tau), name=f"{name}@{tau}")
+                _, m, _ = rollout(params, pol, state, seed=0)
+                e = m["emv_passing_time"]
+                red, ci, nn = core.paired_reduction(siren["emv_passing_time"], e)
+                print(f"{run} {name:5s} tau {tau:5.3f} return {m['return'].mean():8.1f}  "
+                      f"collisions {100 * m['collided'].mean():5.1f}%  passes "
+                      f"{100 * np.isfinite(e).mean():5.1f}%  vs siren {red:+5.1f} ± {ci:.1f}% "
+                      f"(n = {nn})  ({time.perf_counter() - t:.0f} s)", flush=True)
+
+
+if __name__ == "__main__":
+    a = [x for x in sys.argv[1:] if x != "--first"]
+    main(a[0], int(a[1]), int(a[2]), a[3], a[4], a[5] if len(a) > 5 else None,
+         "--first" in sys.argv)
