@@ -26,17 +26,16 @@ import sys
 import time
 from pathlib import Path
 
-import numpy as np
 import torch
 
 from dqjl_marl import core
 from dqjl_marl.policies import rollout
 from dqjl_marl.train.qpolicy import QPolicy
 from dqjl_marl.train.resolve import resolve_policy
-from dqjl_marl.train.risk_head import RiskMaskedQ, risk_loss
+from dqjl_marl.train.risk_head import RiskLearner, RiskMaskedQ, risk_loss
 
 sys.path.insert(0, str(Path(__file__).parent))
-from policy_probe import policy, scenarios
+from policy_probe import policy, report, scenarios
 
 
 class _Combined(torch.nn.Module):
@@ -67,7 +66,7 @@ def refit(model: RiskMaskedQ, replay: dict, k: int, updates: int, seed: int):
             if m is not head and hasattr(m, "reset_parameters"):
                 m.reset_parameters()
         boot = train[torch.randint(train.numel(), (train.numel(),), generator=g)]
-        opt = torch.optim.Adam(head.parameters(), lr=1e-3)
+        learner = RiskLearner(head, 1e-3, 10.0, torch.device("cpu"))  # the recipe's optimizer
         t = time.perf_counter()
         head.train()
         for u in range(updates):
@@ -75,11 +74,7 @@ def refit(model: RiskMaskedQ, replay: dict, k: int, updates: int, seed: int):
                 print(f"  head 0 at {u} updates: val loss {val_loss(head, replay, val):.4f}",
                       flush=True)
             b = boot[torch.randint(boot.numel(), (128,), generator=g)]
-            loss = risk_loss(head(obs[b]), n[b], kk[b])
-            opt.zero_grad()
-            loss.backward()
-            torch.nn.utils.clip_grad_norm_(head.parameters(), 10.0)
-            opt.step()
+            learner.update({"obs": obs[b], "n": n[b], "k": kk[b]})
         head.eval()
         heads.append(head)
         print(f"head {i}: {updates} updates in {time.perf_counter() - t:.0f} s", flush=True)
@@ -140,15 +135,9 @@ def main(runs: str, k: int, updates: int, which: str, taus: str, out: str | None
             if len(members) == 1:  # pooled: the runs' own heads are policy_probe's RUN@tau=X
                 masks = [("run", model.risk), *masks, ("max", _Combined(heads, "max"))]
             for name, risk in masks:
-                t = time.perf_counter()
-                pol = QPolicy(RiskMaskedQ(model.q, risk, tau), name=f"{name}@{tau}")
-                _, m, _ = rollout(params, pol, state, seed=0)
-                e = m["emv_passing_time"]
-                red, ci, nn = core.paired_reduction(siren["emv_passing_time"], e)
-                print(f"{run} {name:5s} tau {tau:5.3f} return {m['return'].mean():8.1f}  "
-                      f"collisions {100 * m['collided'].mean():5.1f}%  passes "
-                      f"{100 * np.isfinite(e).mean():5.1f}%  vs siren {red:+5.1f} ± {ci:.1f}% "
-                      f"(n = {nn})  ({time.perf_counter() - t:.0f} s)", flush=True)
+                report(f"{run} {name:5s} tau {tau:5.3f}",
+                       QPolicy(RiskMaskedQ(model.q, risk, tau), name=f"{name}@{tau}"),
+                       params, state, siren)
 
 
 if __name__ == "__main__":
