@@ -30,24 +30,26 @@ import torch
 
 from dqjl_marl import core
 from dqjl_marl.policies import rollout
+from dqjl_marl.train import checkpoint as ckpt
+from dqjl_marl.train.dqfd import DQfDTrainer
 from dqjl_marl.train.qpolicy import QPolicy
 from dqjl_marl.train.resolve import resolve_policy
 from dqjl_marl.train.risk_head import RiskLearner, RiskMaskedQ, risk_loss
 
 sys.path.insert(0, str(Path(__file__).parent))
-from policy_probe import policy, report, scenarios
+from policy_probe import _Mean, policy, report, scenarios
 
 
-class _Combined(torch.nn.Module):
-    """The logit of the mean (or max) of the heads' predicted probabilities."""
+class _Max(torch.nn.Module):
+    """The logit of the largest of the heads' predicted probabilities (their mean:
+    ``policy_probe._Mean(heads, logit=True)``)."""
 
-    def __init__(self, heads: list, how: str) -> None:
+    def __init__(self, heads: list) -> None:
         super().__init__()
-        self.heads, self.how = torch.nn.ModuleList(heads), how
+        self.heads = torch.nn.ModuleList(heads)
 
     def forward(self, obs: torch.Tensor) -> torch.Tensor:
-        p = torch.sigmoid(torch.stack([h(obs) for h in self.heads]))
-        p = p.mean(0) if self.how == "mean" else p.amax(0)
+        p = torch.sigmoid(torch.stack([h(obs) for h in self.heads])).amax(0)
         return torch.logit(p, eps=1e-7)
 
 
@@ -96,14 +98,14 @@ def main(runs: str, k: int, updates: int, which: str, taus: str, out: str | None
     datas = []
     for run in members:
         run_dir, _, ck = run.partition(":")
-        datas.append(torch.load(Path(run_dir) / "checkpoints" / f"{ck or 'best'}.pt",
-                                map_location="cpu", weights_only=False))
+        datas.append(ckpt.load(Path(run_dir) / "checkpoints" / f"{ck or 'best'}.pt",
+                               DQfDTrainer.CHECKPOINT_FORMAT))
     models = [policy(run).model for run in members]
     base = models[0]
     run_dir, _, ck = members[0].partition(":")
     tag = f"{len(members)}runs_" if len(members) > 1 else ""
     out_path = Path(out or Path(run_dir) / f"risk_refit_{tag}K{k}_{ck or 'best'}.pt")
-    saved = torch.load(out_path, map_location="cpu", weights_only=False) \
+    saved = torch.load(out_path, map_location="cpu", weights_only=True) \
         if out_path.exists() else None
     order = saved.get("members", members) if saved else members  # the fit's union order
     reps = [datas[members.index(r)]["risk"]["replay"] for r in order]
@@ -124,16 +126,16 @@ def main(runs: str, k: int, updates: int, which: str, taus: str, out: str | None
     print(f"val loss ({val.numel()} of {replay['filled']} rows): run heads "
           + ", ".join(f"{val_loss(m.risk, replay, val):.4f}" for m in models) + "; refit "
           + ", ".join(f"{val_loss(h, replay, val):.4f}" for h in heads)
-          + f"; mean {val_loss(_Combined(heads, 'mean'), replay, val):.4f}", flush=True)
+          + f"; mean {val_loss(_Mean(heads, True), replay, val):.4f}", flush=True)
 
     params = core.load_preset(datas[0]["config"]["scenario"])
     state = scenarios(which, params)
     _, siren, _ = rollout(params, resolve_policy("siren"), state, seed=0)
     for tau in [float(x) for x in taus.split(",")]:
         for run, model in list(zip(members, models, strict=True))[: 1 if first else None]:
-            masks = [("mean", _Combined(heads, "mean"))]
+            masks = [("mean", _Mean(heads, True))]
             if len(members) == 1:  # pooled: the runs' own heads are policy_probe's RUN@tau=X
-                masks = [("run", model.risk), *masks, ("max", _Combined(heads, "max"))]
+                masks = [("run", model.risk), *masks, ("max", _Max(heads))]
             for name, risk in masks:
                 report(f"{run} {name:5s} tau {tau:5.3f}",
                        QPolicy(RiskMaskedQ(model.q, risk, tau), name=f"{name}@{tau}"),
