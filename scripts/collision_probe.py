@@ -12,7 +12,9 @@ rollouts of the planner's model (its ``reported`` belief, fresh randomness, the 
 the first step and ``safe_sequential`` after it, ``horizon`` 50 steps) that collide, beside the
 same for "nobody" in that step, and the gap back to the nearest moving, uninstructed lane-1
 vehicle entirely behind the instructed one (the case ``safe_sequential``'s check excludes) and
-how many such vehicles there are. Prints one line per instruction, the counts and the bins.
+how many such vehicles there are; for a run with a risk head (``risk_head: true``), the
+collision probability its head predicted for the instruction. Prints one line per
+instruction, the counts and the bins.
 
 ``teacher SEED STEPS``: the same look at the teacher's own pull-overs, along 32 episodes at a
 time that the planner teacher drives alone (training-distribution scenarios): every ``next``
@@ -104,6 +106,25 @@ def risks(planner, st, p, a: int) -> tuple[float, float]:
     return float(hit[1].mean()), float(hit[0].mean())
 
 
+def risk_head_probabilities(pol):
+    """``state -> (B, K + 1)`` the collision probabilities a run's risk head predicts
+    (``risk_head: true``), or ``None`` for a policy without one."""
+    import torch
+
+    from dqjl_marl.core.observation import learner_observation
+
+    model = getattr(pol, "model", None)
+    if getattr(model, "risk", None) is None:
+        return None
+    observe, _ = learner_observation(model.observation)
+
+    def predict(st):
+        with torch.no_grad():
+            obs = torch.as_tensor(observe(st), dtype=torch.float32)
+            return torch.sigmoid(model.risk(obs)).numpy()
+    return predict
+
+
 def episodes(preset: str, suite_name: str, n: int, spec: str):
     """The preset's params, the first ``n`` scenarios of a suite and the run's greedy policy,
     reset with seed 0."""
@@ -132,6 +153,7 @@ def main(preset: str, suite_name: str, n: int, spec: str) -> None:
     print(f"{len(crashed)} of {s.batch_size} episodes collide", flush=True)
     teacher = dqfd.make_teacher("planner", np.random.default_rng(0))
     judge = make_judge()
+    predicted = risk_head_probabilities(pol)
     counts: collections.Counter = collections.Counter()
     binned: collections.Counter = collections.Counter()
     for b in crashed:
@@ -148,9 +170,10 @@ def main(preset: str, suite_name: str, n: int, spec: str) -> None:
             lane = int(st.lane[0, a])
             r_a, r_none = risks(judge, st, p, a)
             gap = behind_gap(st, 0, a)
+            head = "" if predicted is None else f"; the risk head: {predicted(st)[0, a]:.3f}"
             print(f"episode {b}: step {u} (collision at {hit_at[b]}) instructs slot {a} "
                   f"(lane {lane}): {kind}; the teacher: {said}; collision risk {r_a:.3f} "
-                  f"(nobody: {r_none:.3f}); moving lane-1 vehicle behind at {gap:.1f} m",
+                  f"(nobody: {r_none:.3f}){head}; moving lane-1 vehicle behind at {gap:.1f} m",
                   flush=True)
             counts[(kind, said)] += 1
             binned[(kind, said, bin_of(r_a), gap_bin(gap), behind_count(st, 0, a))] += 1

@@ -10,13 +10,16 @@ scenario set at several thresholds.
 
     python scripts/risk_refit.py RUN[:last] K UPDATES SCENARIOS TAU[,TAU...] [OUT.pt]
     python scripts/risk_refit.py RUN0+RUN1+RUN2 2 12000 heldout:500 0.05 [OUT.pt] [--first]
+        [--labels=RUN2] [--weight=10]
 
 ``SCENARIOS`` as in ``scripts/policy_probe.py`` (``heldout:500``, or every k-th paper_grid
 scenario). With several runs (``RUN0+RUN1+...``) the heads fit on the union of their risk
 replays and every run's Q-network is evaluated masked by their mean (``--first``: the first
 run's only). The refit heads are saved to ``OUT.pt`` (default
 ``RUN0/risk_refit_[<n>runs_]K<K>_<checkpoint>.pt``); an existing file of that name is loaded
-instead of refitting (with the union in the order it was fit).
+instead of refitting (with the union in the order it was fit). ``--labels=RUN+...`` fits on
+those members' replays only (e.g. one run's labels masking another run's Q-network);
+``--weight=W`` weighs each labelled action's cross-entropy ``1 + W * k / n`` (Session 12).
 """
 
 from __future__ import annotations
@@ -35,6 +38,7 @@ from dqjl_marl.train.dqfd import DQfDTrainer
 from dqjl_marl.train.qpolicy import QPolicy
 from dqjl_marl.train.resolve import resolve_policy
 from dqjl_marl.train.risk_head import RiskLearner, RiskMaskedQ, risk_loss
+from dqjl_marl.train.updaters import gradient_step
 
 sys.path.insert(0, str(Path(__file__).parent))
 from policy_probe import _Mean, policy, report, scenarios
@@ -53,6 +57,26 @@ class _Max(torch.nn.Module):
         return torch.logit(p, eps=1e-7)
 
 
+class WeightedRiskLearner(RiskLearner):
+    """The recipe's :class:`RiskLearner` with each labelled action's cross-entropy weighted
+    ``1 + weight * k / n`` (``--weight``: the risky labels count more; normalised by the
+    number of labelled actions as :func:`risk_loss`)."""
+
+    weight = 0.0
+
+    def update(self, batch: dict[str, torch.Tensor]) -> float:
+        n, k = batch["n"], batch["k"]
+        share = k / n.clamp(min=1)
+        per = torch.nn.functional.binary_cross_entropy_with_logits(
+            self.risk(batch["obs"]), share, reduction="none")
+        labelled = (n > 0).to(per.dtype)
+        loss = (labelled * (1 + self.weight * share) * per).sum() / labelled.sum().clamp(min=1)
+        gradient_step(loss, self.optimizer, self.risk, self.grad_clip,
+                      f"weighted risk loss at update {self.n_updates}")
+        self.n_updates += 1
+        return float(loss.detach())
+
+
 def refit(model: RiskMaskedQ, replay: dict, k: int, updates: int, seed: int):
     """``k`` fresh heads, each on a bootstrap resample of 90% of the rows; the other 10%."""
     n_rows = int(replay["filled"])
@@ -68,7 +92,7 @@ def refit(model: RiskMaskedQ, replay: dict, k: int, updates: int, seed: int):
             if m is not head and hasattr(m, "reset_parameters"):
                 m.reset_parameters()
         boot = train[torch.randint(train.numel(), (train.numel(),), generator=g)]
-        learner = RiskLearner(head, 1e-3, 10.0, torch.device("cpu"))  # the recipe's optimizer
+        learner = WeightedRiskLearner(head, 1e-3, 10.0, torch.device("cpu"))  # recipe's Adam
         t = time.perf_counter()
         head.train()
         for u in range(updates):
@@ -89,10 +113,10 @@ def val_loss(net, replay, val) -> float:
 
 
 def main(runs: str, k: int, updates: int, which: str, taus: str, out: str | None,
-         first: bool = False) -> None:
+         first: bool = False, labels: str | None = None) -> None:
     """``runs``: ``RUN[:last]`` or ``RUN+RUN+...`` (the heads fit on the union of their risk
-    replays; every run's Q-network is evaluated with the refit heads, with ``first`` the first
-    run's only)."""
+    replays, or of ``labels``' only, ``RUN+...`` among them; every run's Q-network is evaluated
+    with the refit heads, with ``first`` the first run's only)."""
     torch.set_num_threads(1)
     members = runs.split("+")
     datas = []
@@ -107,7 +131,10 @@ def main(runs: str, k: int, updates: int, which: str, taus: str, out: str | None
     out_path = Path(out or Path(run_dir) / f"risk_refit_{tag}K{k}_{ck or 'best'}.pt")
     saved = torch.load(out_path, map_location="cpu", weights_only=True) \
         if out_path.exists() else None
-    order = saved.get("members", members) if saved else members  # the fit's union order
+    fit = labels.split("+") if labels else members
+    if not set(fit) <= set(members):
+        raise SystemExit(f"--labels={labels}: every label run must be one of {runs}")
+    order = saved.get("members", fit) if saved else fit  # the fit's union order
     reps = [datas[members.index(r)]["risk"]["replay"] for r in order]
     replay = {key: torch.cat([r[key][: int(r["filled"])] for r in reps])
               for key in ("obs", "n", "k")}
@@ -121,7 +148,7 @@ def main(runs: str, k: int, updates: int, which: str, taus: str, out: str | None
         val = saved["val"]
     else:
         heads, val = refit(base, replay, k, updates, seed=int(datas[0]["config"]["seed"]))
-        torch.save({"heads": [h.state_dict() for h in heads], "val": val, "members": members},
+        torch.save({"heads": [h.state_dict() for h in heads], "val": val, "members": order},
                    out_path)
     print(f"val loss ({val.numel()} of {replay['filled']} rows): run heads "
           + ", ".join(f"{val_loss(m.risk, replay, val):.4f}" for m in models) + "; refit "
@@ -135,7 +162,8 @@ def main(runs: str, k: int, updates: int, which: str, taus: str, out: str | None
         for run, model in list(zip(members, models, strict=True))[: 1 if first else None]:
             masks = [("mean", _Mean(heads, True))]
             if len(members) == 1:  # pooled: the runs' own heads are policy_probe's RUN@tau=X
-                masks = [("run", model.risk), *masks, ("max", _Max(heads))]
+                masks = [*masks, ("run", model.risk)] + ([("max", _Max(heads))] if k > 1
+                                                           else [])
             for name, risk in masks:
                 report(f"{run} {name:5s} tau {tau:5.3f}",
                        QPolicy(RiskMaskedQ(model.q, risk, tau), name=f"{name}@{tau}"),
@@ -143,6 +171,8 @@ def main(runs: str, k: int, updates: int, which: str, taus: str, out: str | None
 
 
 if __name__ == "__main__":
-    a = [x for x in sys.argv[1:] if x != "--first"]
+    a = [x for x in sys.argv[1:] if not x.startswith("--")]
+    opts = dict(x[2:].split("=", 1) for x in sys.argv[1:] if x.startswith("--") and "=" in x)
+    WeightedRiskLearner.weight = float(opts.get("weight", 0.0))
     main(a[0], int(a[1]), int(a[2]), a[3], a[4], a[5] if len(a) > 5 else None,
-         "--first" in sys.argv)
+         "--first" in sys.argv, opts.get("labels"))
