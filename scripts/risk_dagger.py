@@ -92,12 +92,11 @@ def main(a: argparse.Namespace) -> None:
         taken = greedy_actions(model, obs, mask)
         if a.labels == "teacher":  # the recipe's labels: the teacher's decision + risk_verify
             teacher(s, params)
-            raw = q.masked_fill(~torch.from_numpy(mask), -torch.inf).argmax(-1).numpy()
+            raw = masked_values(q, torch.from_numpy(mask)).argmax(-1).numpy()
             teacher.verify(s, params, np.stack([taken, raw]), a.verify)
         else:
             acts = label_actions(q, mask, taken, a.top)
-            K = params.K
-            teacher.counts = (np.zeros((B, K + 1)), np.zeros((B, K + 1)))
+            teacher.counts = (np.zeros((B, params.n_actions)), np.zeros((B, params.n_actions)))
             teacher.verify(s, params, acts, a.verify)
         replay.add(obs, *teacher.counts)
         added += int((teacher.counts[0].sum(axis=1) > 0).sum())

@@ -38,7 +38,6 @@ from dqjl_marl.train.dqfd import DQfDTrainer
 from dqjl_marl.train.qpolicy import QPolicy
 from dqjl_marl.train.resolve import resolve_policy
 from dqjl_marl.train.risk_head import RiskLearner, RiskMaskedQ, risk_loss
-from dqjl_marl.train.updaters import gradient_step
 
 sys.path.insert(0, str(Path(__file__).parent))
 from policy_probe import _Mean, policy, report, scenarios
@@ -57,27 +56,8 @@ class _Max(torch.nn.Module):
         return torch.logit(p, eps=1e-7)
 
 
-class WeightedRiskLearner(RiskLearner):
-    """The recipe's :class:`RiskLearner` with each labelled action's cross-entropy weighted
-    ``1 + weight * k / n`` (``--weight``: the risky labels count more; normalised by the
-    number of labelled actions as :func:`risk_loss`)."""
-
-    weight = 0.0
-
-    def update(self, batch: dict[str, torch.Tensor]) -> float:
-        n, k = batch["n"], batch["k"]
-        share = k / n.clamp(min=1)
-        per = torch.nn.functional.binary_cross_entropy_with_logits(
-            self.risk(batch["obs"]), share, reduction="none")
-        labelled = (n > 0).to(per.dtype)
-        loss = (labelled * (1 + self.weight * share) * per).sum() / labelled.sum().clamp(min=1)
-        gradient_step(loss, self.optimizer, self.risk, self.grad_clip,
-                      f"weighted risk loss at update {self.n_updates}")
-        self.n_updates += 1
-        return float(loss.detach())
-
-
-def refit(model: RiskMaskedQ, replay: dict, k: int, updates: int, seed: int):
+def refit(model: RiskMaskedQ, replay: dict, k: int, updates: int, seed: int,
+          weight: float = 0.0):
     """``k`` fresh heads, each on a bootstrap resample of 90% of the rows; the other 10%."""
     n_rows = int(replay["filled"])
     obs, n, kk = replay["obs"][:n_rows], replay["n"][:n_rows], replay["k"][:n_rows]
@@ -92,7 +72,7 @@ def refit(model: RiskMaskedQ, replay: dict, k: int, updates: int, seed: int):
             if m is not head and hasattr(m, "reset_parameters"):
                 m.reset_parameters()
         boot = train[torch.randint(train.numel(), (train.numel(),), generator=g)]
-        learner = WeightedRiskLearner(head, 1e-3, 10.0, torch.device("cpu"))  # recipe's Adam
+        learner = RiskLearner(head, 1e-3, 10.0, torch.device("cpu"), weight)  # recipe's Adam
         t = time.perf_counter()
         head.train()
         for u in range(updates):
@@ -113,7 +93,7 @@ def val_loss(net, replay, val) -> float:
 
 
 def main(runs: str, k: int, updates: int, which: str, taus: str, out: str | None,
-         first: bool = False, labels: str | None = None) -> None:
+         first: bool = False, labels: str | None = None, weight: float = 0.0) -> None:
     """``runs``: ``RUN[:last]`` or ``RUN+RUN+...`` (the heads fit on the union of their risk
     replays, or of ``labels``' only, ``RUN+...`` among them; every run's Q-network is evaluated
     with the refit heads, with ``first`` the first run's only)."""
@@ -147,7 +127,8 @@ def main(runs: str, k: int, updates: int, which: str, taus: str, out: str | None
             heads.append(h.eval())
         val = saved["val"]
     else:
-        heads, val = refit(base, replay, k, updates, seed=int(datas[0]["config"]["seed"]))
+        heads, val = refit(base, replay, k, updates, seed=int(datas[0]["config"]["seed"]),
+                           weight=weight)
         torch.save({"heads": [h.state_dict() for h in heads], "val": val, "members": order},
                    out_path)
     print(f"val loss ({val.numel()} of {replay['filled']} rows): run heads "
@@ -173,6 +154,5 @@ def main(runs: str, k: int, updates: int, which: str, taus: str, out: str | None
 if __name__ == "__main__":
     a = [x for x in sys.argv[1:] if not x.startswith("--")]
     opts = dict(x[2:].split("=", 1) for x in sys.argv[1:] if x.startswith("--") and "=" in x)
-    WeightedRiskLearner.weight = float(opts.get("weight", 0.0))
     main(a[0], int(a[1]), int(a[2]), a[3], a[4], a[5] if len(a) > 5 else None,
-         "--first" in sys.argv, opts.get("labels"))
+         "--first" in sys.argv, opts.get("labels"), float(opts.get("weight", 0.0)))

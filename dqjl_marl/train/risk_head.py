@@ -45,10 +45,14 @@ class RiskMaskedQ(nn.Module):
         return torch.where(self.veto(obs), torch.finfo(q.dtype).min, q)
 
 
-def risk_loss(logits: torch.Tensor, n: torch.Tensor, k: torch.Tensor) -> torch.Tensor:
+def risk_loss(logits: torch.Tensor, n: torch.Tensor, k: torch.Tensor,
+              weight: float = 0.0) -> torch.Tensor:
     """Cross-entropy of the predicted collision logits ``(N, A)`` against each labelled
     action's collision share ``k / n`` (``k`` collisions in ``n`` rollouts), every labelled
-    action weighing the same; actions with ``n = 0`` carry no weight.
+    action weighing the same; actions with ``n = 0`` carry no weight. ``weight`` > 0 weighs
+    each labelled action ``1 + weight * k / n`` instead (the risky labels count more; still
+    divided by the number of labelled actions): a research probe's option
+    (``scripts/risk_refit.py --weight``; docs/results_learning.md, "Session 12": no gain).
 
     Not weighted by ``n`` (the binomial likelihood of the rollouts): the planner verifies a
     candidate with 256 more rollouts only where it is about to choose it, so the verified
@@ -59,6 +63,8 @@ def risk_loss(logits: torch.Tensor, n: torch.Tensor, k: torch.Tensor) -> torch.T
     share = k / n.clamp(min=1)
     per = nn.functional.binary_cross_entropy_with_logits(logits, share, reduction="none")
     labelled = (n > 0).to(per.dtype)
+    if weight:
+        per = per * (1 + weight * share)
     return (labelled * per).sum() / labelled.sum().clamp(min=1)
 
 
@@ -113,14 +119,14 @@ class RiskLearner:
     demonstration losses do not move it, nor it them)."""
 
     def __init__(self, risk: nn.Module, lr: float, grad_clip: float | None,
-                 device: torch.device) -> None:
-        self.risk, self.device, self.grad_clip = risk, device, grad_clip
+                 device: torch.device, weight: float = 0.0) -> None:
+        self.risk, self.device, self.grad_clip, self.weight = risk, device, grad_clip, weight
         self.optimizer = torch.optim.Adam(risk.parameters(), lr=lr)
         self.n_updates = 0
 
     def update(self, batch: dict[str, torch.Tensor]) -> float:
         b = {key: v.to(self.device) for key, v in batch.items()}
-        loss = risk_loss(self.risk(b["obs"]), b["n"], b["k"])
+        loss = risk_loss(self.risk(b["obs"]), b["n"], b["k"], self.weight)
         gradient_step(loss, self.optimizer, self.risk, self.grad_clip,
                       f"risk-head loss {loss.item()} at update {self.n_updates}; lower lr "
                       "or set grad_clip")

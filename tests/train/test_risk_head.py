@@ -50,6 +50,25 @@ def test_risk_loss_matches_a_hand_computation():
     assert risk_loss(logits, n * 32, k * 32).item() == pytest.approx(want / total, rel=1e-6)
 
 
+def test_weighted_risk_loss_matches_a_hand_computation():
+    """``weight`` w: each labelled action's cross-entropy times ``1 + w k / n``, still divided
+    by the number of labelled actions; ``weight=0`` is the plain loss."""
+    logits = torch.tensor([[0.0, 2.0, -1.0], [1.0, 0.5, 3.0]])
+    n = torch.tensor([[8.0, 0.0, 4.0], [2.0, 6.0, 0.0]])
+    k = torch.tensor([[2.0, 0.0, 1.0], [0.0, 6.0, 0.0]])
+    want, total = 0.0, 0.0
+    for i in range(2):
+        for a in range(3):
+            p = 1 / (1 + math.exp(-logits[i, a].item()))
+            ni, ki = n[i, a].item(), k[i, a].item()
+            if ni > 0:
+                sh = ki / ni
+                want -= (1 + 10 * sh) * (sh * math.log(p) + (1 - sh) * math.log(1 - p))
+                total += 1
+    assert risk_loss(logits, n, k, weight=10).item() == pytest.approx(want / total, rel=1e-6)
+    assert risk_loss(logits, n, k, weight=0).item() == risk_loss(logits, n, k).item()
+
+
 class _Const(torch.nn.Module):
     def __init__(self, out: torch.Tensor) -> None:
         super().__init__()
