@@ -30,43 +30,41 @@ def _states(model="realistic", n=16, seed=0):
     return p, core.sample(p, core.keys_from_seeds(range(seed, seed + n)))
 
 
+LOGITS = torch.tensor([[0.0, 2.0, -1.0], [1.0, 0.5, 3.0]])
+N = torch.tensor([[8.0, 0.0, 4.0], [2.0, 6.0, 0.0]])
+K = torch.tensor([[2.0, 0.0, 1.0], [0.0, 6.0, 0.0]])
+
+
+def _hand_risk_loss(weight: float = 0.0) -> float:
+    """``-mean [(1 + w s) (s log p + (1 - s) log(1 - p))]`` over the labelled actions of
+    ``LOGITS``, ``N``, ``K``, ``s = k / n``."""
+    want, total = 0.0, 0.0
+    for i in range(2):
+        for a in range(3):
+            p = 1 / (1 + math.exp(-LOGITS[i, a].item()))
+            ni, ki = N[i, a].item(), K[i, a].item()
+            if ni > 0:
+                sh = ki / ni
+                want -= (1 + weight * sh) * (sh * math.log(p) + (1 - sh) * math.log(1 - p))
+                total += 1
+    return want / total
+
+
 def test_risk_loss_matches_a_hand_computation():
     """Cross-entropy against each labelled action's collision share ``k / n``, the labelled
     actions weighing the same: ``-mean [s log p + (1 - s) log(1 - p)]``, ``s = k / n``; actions
     without rollouts carry no weight, and 4 collisions in 8 rollouts weigh as 128 in 256."""
-    logits = torch.tensor([[0.0, 2.0, -1.0], [1.0, 0.5, 3.0]])
-    n = torch.tensor([[8.0, 0.0, 4.0], [2.0, 6.0, 0.0]])
-    k = torch.tensor([[2.0, 0.0, 1.0], [0.0, 6.0, 0.0]])
-    want, total = 0.0, 0.0
-    for i in range(2):
-        for a in range(3):
-            p = 1 / (1 + math.exp(-logits[i, a].item()))
-            ni, ki = n[i, a].item(), k[i, a].item()
-            if ni > 0:
-                sh = ki / ni
-                want -= sh * math.log(p) + (1 - sh) * math.log(1 - p)
-                total += 1
-    assert risk_loss(logits, n, k).item() == pytest.approx(want / total, rel=1e-6)
-    assert risk_loss(logits, n * 32, k * 32).item() == pytest.approx(want / total, rel=1e-6)
+    want = _hand_risk_loss()
+    assert risk_loss(LOGITS, N, K).item() == pytest.approx(want, rel=1e-6)
+    assert risk_loss(LOGITS, N * 32, K * 32).item() == pytest.approx(want, rel=1e-6)
 
 
 def test_weighted_risk_loss_matches_a_hand_computation():
     """``weight`` w: each labelled action's cross-entropy times ``1 + w k / n``, still divided
     by the number of labelled actions; ``weight=0`` is the plain loss."""
-    logits = torch.tensor([[0.0, 2.0, -1.0], [1.0, 0.5, 3.0]])
-    n = torch.tensor([[8.0, 0.0, 4.0], [2.0, 6.0, 0.0]])
-    k = torch.tensor([[2.0, 0.0, 1.0], [0.0, 6.0, 0.0]])
-    want, total = 0.0, 0.0
-    for i in range(2):
-        for a in range(3):
-            p = 1 / (1 + math.exp(-logits[i, a].item()))
-            ni, ki = n[i, a].item(), k[i, a].item()
-            if ni > 0:
-                sh = ki / ni
-                want -= (1 + 10 * sh) * (sh * math.log(p) + (1 - sh) * math.log(1 - p))
-                total += 1
-    assert risk_loss(logits, n, k, weight=10).item() == pytest.approx(want / total, rel=1e-6)
-    assert risk_loss(logits, n, k, weight=0).item() == risk_loss(logits, n, k).item()
+    assert risk_loss(LOGITS, N, K, weight=10).item() == pytest.approx(_hand_risk_loss(10),
+                                                                      rel=1e-6)
+    assert risk_loss(LOGITS, N, K, weight=0).item() == risk_loss(LOGITS, N, K).item()
 
 
 class _Const(torch.nn.Module):
