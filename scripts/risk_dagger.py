@@ -58,6 +58,17 @@ def label_actions(q: torch.Tensor, mask: np.ndarray, taken: np.ndarray, top: int
     return np.concatenate([best, taken[None]])
 
 
+def advance(s, actions: np.ndarray, params, scen_rng) -> tuple:
+    """One step of the batch with ``actions``; finished rows restart on fresh scenarios from
+    ``scen_rng``. Returns the new state, the episodes that ended and how many collided."""
+    s2, res = core.step(s, core.central_instructions(s, actions), params)
+    done = int(s2.done.sum())
+    if done:
+        fresh = core.sample(params, core.keys_from_generator(scen_rng, s.batch_size))
+        return core.where(s2.done, fresh, s2), done, int(res.collision.sum())
+    return s2, 0, 0
+
+
 def main(a: argparse.Namespace) -> None:
     torch.set_num_threads(1)
     run_dir, _, ck = a.run.partition(":")
@@ -103,13 +114,8 @@ def main(a: argparse.Namespace) -> None:
         model.risk.train()
         for _ in range(a.updates):
             learner.update(replay.sample(cfg.batch_size))
-        s2, res = core.step(s, core.central_instructions(s, taken), params)
-        if s2.done.any():
-            episodes += int(s2.done.sum())
-            collisions += int(res.collision.sum())
-            s2 = core.where(s2.done, core.sample(params, core.keys_from_generator(scen_rng, B)),
-                            s2)
-        s = s2
+        s, done, hit = advance(s, taken, params, scen_rng)
+        episodes, collisions = episodes + done, collisions + hit
         if (step + 1) % 250 == 0 or step + 1 == a.steps:
             print(f"step {step + 1}: {added} new label rows ({len(replay)} in replay), "
                   f"{episodes} episodes, {collisions} collided, "

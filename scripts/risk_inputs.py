@@ -43,7 +43,7 @@ from dqjl_marl.train.teachers import PlannerTeacher
 
 sys.path.insert(0, str(Path(__file__).parent))
 from policy_probe import report, scenarios
-from risk_dagger import label_actions
+from risk_dagger import advance, label_actions
 from risk_refit import val_loss
 
 V_SCALE = 10.0  # m/s per unit of the v_b column
@@ -98,13 +98,8 @@ def collect(run: str, steps: int, out: str, envs: int = 32, verify: int = 32) ->
         rows.append(with_vb(s)[keep])
         ns.append(n[keep])
         ks.append(k[keep])
-        s2, res = core.step(s, core.central_instructions(s, taken), params)
-        if s2.done.any():
-            episodes += int(s2.done.sum())
-            collisions += int(res.collision.sum())
-            s2 = core.where(s2.done, core.sample(params, core.keys_from_generator(scen_rng, envs)),
-                            s2)
-        s = s2
+        s, done, hit = advance(s, taken, params, scen_rng)
+        episodes, collisions = episodes + done, collisions + hit
         if (step + 1) % 250 == 0 or step + 1 == steps:
             print(f"step {step + 1}: {sum(len(r) for r in rows)} label rows, {episodes} "
                   f"episodes, {collisions} collided, {time.perf_counter() - t0:.0f} s",
