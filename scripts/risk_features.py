@@ -36,12 +36,12 @@ from dqjl_marl.train import checkpoint as ckpt
 from dqjl_marl.train.dqfd import DQfDTrainer
 from dqjl_marl.train.qpolicy import QPolicy
 from dqjl_marl.train.resolve import resolve_policy
-from dqjl_marl.train.risk_head import RiskLearner, RiskMaskedQ
+from dqjl_marl.train.risk_head import RiskMaskedQ
 from dqjl_marl.train.set_networks import GAP_SCALE, RelationQNetwork
 
 sys.path.insert(0, str(Path(__file__).parent))
 from policy_probe import policy, report, scenarios
-from risk_refit import val_loss
+from risk_refit import train_head, union, val_loss
 
 QUANTILES = (0.25, 0.5, 0.75)
 """Reaction-time quantiles at which the yielder's stop is projected."""
@@ -97,16 +97,10 @@ def fit(arch: str, params, replay: dict, i: int, updates: int, seed: int, width:
     torch.manual_seed(seed + 100 + i)
     head = ARCHS[arch](params, width)
     boot = train[torch.randint(train.numel(), (train.numel(),), generator=g)]
-    learner = RiskLearner(head, 1e-3, 10.0, torch.device("cpu"))  # the recipe's Adam
     t = time.perf_counter()
-    head.train()
-    for u in range(updates):
-        if u % 4000 == 0:
-            print(f"  head {i} at {u} updates: val loss {val_loss(head, replay, val):.4f}",
-                  flush=True)
-        b = boot[torch.randint(boot.numel(), (128,), generator=g)]
-        learner.update({"obs": obs[b], "n": n[b], "k": kk[b]})
-    head.eval()
+    train_head(head, {"obs": obs, "n": n, "k": kk},
+               (boot[torch.randint(boot.numel(), (128,), generator=g)] for _ in range(updates)),
+               every=4000, replay=replay, val=val, name=f"head {i}")
     print(f"head {i}: {updates} updates in {time.perf_counter() - t:.0f} s, val loss "
           f"{val_loss(head, replay, val):.4f}", flush=True)
     return head, val
@@ -116,17 +110,13 @@ def main(arch: str, runs: str, fits: int, updates: int, which: str, tau: float,
          out: str | None) -> None:
     torch.set_num_threads(1)
     members = runs.split("+")
-    reps = [ckpt.load(Path(r) / "checkpoints" / "best.pt",
-                      DQfDTrainer.CHECKPOINT_FORMAT)["risk"]["replay"] for r in members]
-    replay = {key: torch.cat([r[key][: int(r["filled"])] for r in reps])
-              for key in ("obs", "n", "k")}
-    replay["filled"] = sum(int(r["filled"]) for r in reps)
+    datas = [ckpt.load(Path(r) / "checkpoints" / "best.pt", DQfDTrainer.CHECKPOINT_FORMAT)
+             for r in members]
+    replay = union([d["risk"]["replay"] for d in datas])
     run = members[0]
     model = policy(run).model
     params = core.load_preset("realistic")
-    conf = ckpt.load(Path(run) / "checkpoints" / "best.pt",
-                     DQfDTrainer.CHECKPOINT_FORMAT)["config"]
-    cfg_seed, width = int(conf["seed"]), int(conf["embed_dim"])
+    cfg_seed, width = int(datas[0]["config"]["seed"]), int(datas[0]["config"]["embed_dim"])
     out_path = Path(out or Path(run) / f"risk_{arch}_F{fits}.pt")
     saved = torch.load(out_path, map_location="cpu", weights_only=True) \
         if out_path.exists() else {"heads": []}

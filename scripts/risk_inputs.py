@@ -37,14 +37,14 @@ from dqjl_marl.train import dqfd
 from dqjl_marl.train.central_dqn import greedy_actions
 from dqjl_marl.train.qpolicy import QPolicy
 from dqjl_marl.train.resolve import resolve_policy
-from dqjl_marl.train.risk_head import RiskLearner, RiskMaskedQ
+from dqjl_marl.train.risk_head import RiskMaskedQ
 from dqjl_marl.train.set_networks import RelationQNetwork
 from dqjl_marl.train.teachers import PlannerTeacher
 
 sys.path.insert(0, str(Path(__file__).parent))
 from policy_probe import report, scenarios
 from risk_dagger import advance, label_actions
-from risk_refit import val_loss
+from risk_refit import train_head, val_loss
 
 V_SCALE = 10.0  # m/s per unit of the v_b column
 
@@ -135,12 +135,8 @@ def fit(run: str, labels: str, updates: int, which: str, tau: float,
         if name in saved:
             head.load_state_dict(saved[name])
         else:
-            learner = RiskLearner(head, cfg.lr, cfg.grad_clip, torch.device("cpu"))
             t = time.perf_counter()
-            head.train()
-            for u in range(updates):
-                b = boot[batches[u]]
-                learner.update({"obs": rep["obs"][b], "n": n[b], "k": k[b]})
+            train_head(head, rep, (boot[i] for i in batches), cfg.lr, cfg.grad_clip)
             print(f"{name}: {updates} updates in {time.perf_counter() - t:.0f} s", flush=True)
             saved[name] = head.state_dict()
             torch.save(saved, heads_path)

@@ -72,19 +72,37 @@ def refit(model: RiskMaskedQ, replay: dict, k: int, updates: int, seed: int,
             if m is not head and hasattr(m, "reset_parameters"):
                 m.reset_parameters()
         boot = train[torch.randint(train.numel(), (train.numel(),), generator=g)]
-        learner = RiskLearner(head, 1e-3, 10.0, torch.device("cpu"), weight)  # recipe's Adam
         t = time.perf_counter()
-        head.train()
-        for u in range(updates):
-            if u % 2000 == 0 and i == 0:
-                print(f"  head 0 at {u} updates: val loss {val_loss(head, replay, val):.4f}",
-                      flush=True)
-            b = boot[torch.randint(boot.numel(), (128,), generator=g)]
-            learner.update({"obs": obs[b], "n": n[b], "k": kk[b]})
-        head.eval()
+        train_head(head, {"obs": obs, "n": n, "k": kk},
+                   (boot[torch.randint(boot.numel(), (128,), generator=g)]
+                    for _ in range(updates)),
+                   weight=weight, every=2000 if i == 0 else 0, replay=replay, val=val)
         heads.append(head)
         print(f"head {i}: {updates} updates in {time.perf_counter() - t:.0f} s", flush=True)
     return heads, val
+
+
+def train_head(head, rows: dict, batches, lr: float = 1e-3, grad_clip: float = 10.0,
+               weight: float = 0.0, every: int = 0, replay: dict | None = None,
+               val=None, name: str = "head 0"):
+    """Train ``head`` with the recipe's risk-head Adam (``lr``, ``grad_clip``) on ``rows``
+    (``obs``, ``n``, ``k``), one step per index batch of ``batches``; with ``every`` > 0 print
+    ``replay``'s ``val`` loss every that many steps. Leaves ``head`` in eval mode."""
+    learner = RiskLearner(head, lr, grad_clip, torch.device("cpu"), weight)
+    head.train()
+    for u, b in enumerate(batches):
+        if every and u % every == 0:
+            print(f"  {name} at {u} updates: val loss {val_loss(head, replay, val):.4f}",
+                  flush=True)
+        learner.update({"obs": rows["obs"][b], "n": rows["n"][b], "k": rows["k"][b]})
+    return head.eval()
+
+
+def union(reps: list[dict]) -> dict:
+    """The rows of several risk replays (``RiskReplay.state_dict``s) in one replay dict."""
+    out = {key: torch.cat([r[key][: int(r["filled"])] for r in reps]) for key in ("obs", "n", "k")}
+    out["filled"] = sum(int(r["filled"]) for r in reps)
+    return out
 
 
 def val_loss(net, replay, val) -> float:
@@ -115,10 +133,7 @@ def main(runs: str, k: int, updates: int, which: str, taus: str, out: str | None
     if not set(fit) <= set(members):
         raise SystemExit(f"--labels={labels}: every label run must be one of {runs}")
     order = saved.get("members", fit) if saved else fit  # the fit's union order
-    reps = [datas[members.index(r)]["risk"]["replay"] for r in order]
-    replay = {key: torch.cat([r[key][: int(r["filled"])] for r in reps])
-              for key in ("obs", "n", "k")}
-    replay["filled"] = sum(int(r["filled"]) for r in reps)
+    replay = union([datas[members.index(r)]["risk"]["replay"] for r in order])
     if saved:
         heads = []
         for sd in saved["heads"]:
