@@ -188,9 +188,11 @@ def read_run_config(run_dir: str | Path, schema: type):
 def with_legacy_defaults(schema: type, data: dict[str, Any]) -> dict[str, Any]:
     """``data`` with the values that keys added to ``schema`` after a run was written had
     before they existed (``schema.LEGACY_DEFAULTS``, e.g. the per-agent recipe's ``demo_loss:
-    margin``), so that old run folders and checkpoints load, evaluate and resume as trained."""
+    margin``; a callable value is applied to ``data``), so that old run folders and checkpoints
+    load, evaluate and resume as trained."""
     for key, value in getattr(schema, "LEGACY_DEFAULTS", {}).items():
-        data.setdefault(key, value)
+        if key not in data:
+            data[key] = value(data) if callable(value) else value
     return data
 
 

@@ -16,8 +16,21 @@ columns. ``fit`` trains fresh risk heads of the run's shape on those labels alon
 input set (``central``; ``reported``: + the reacted flag; ``reported_vb``: + ``v_b``), on the
 same bootstrap rows (paired), and masks the run's Q-network with each at ``TAU``:
 
-    python scripts/risk_inputs.py collect RUN STEPS OUT.pt
-    python scripts/risk_inputs.py fit RUN OUT.pt UPDATES SCENARIOS TAU [INPUTS,...]
+    python scripts/risk_inputs.py collect RUN STEPS OUT.pt [--mask HEADS.pt:INPUT@TAU] [--stream S]
+    python scripts/risk_inputs.py fit RUN OUT.pt[+OUT2.pt...] UPDATES SCENARIOS TAU [INPUTS,...]
+    python scripts/risk_inputs.py export RUN OUT.pt[+OUT2.pt...] UPDATES INPUT TAU NEW_RUN
+
+Session 14 (DAgger for the risk head): ``--mask`` deploys the run's Q-network masked by a head
+that ``fit`` saved (``HEADS.pt``, its ``INPUT`` head, at ``TAU``) instead of the run's own
+head, so the next labels come from the states and actions of the policy that head makes;
+``--stream S`` draws the scenarios and the teacher's rollouts from their own stream ``S``
+(without it, the Session-13 streams, so those files reproduce); ``fit`` on ``A.pt+B.pt`` fits
+on the union of the label files (heads saved beside the first, named after all of them).
+``export`` writes a run folder of the run's Q-network and the ``INPUT`` head ``fit`` saved for
+those label files (config ``risk_observation: INPUT``, ``risk_tau: TAU``; its ``best``
+checkpoint only, so it evaluates but does not resume) that ``dqjl evaluate`` reads as any run.
+``fit`` also prints the share of the greedy (unmasked) actions the head vetoes along the
+masked policy's own episodes, to compare heads at matched veto rates.
 """
 
 from __future__ import annotations
@@ -73,29 +86,65 @@ class FirstColumns(torch.nn.Module):
         return self.net(obs[..., : obs_mod.CENTRAL_DIM])
 
 
-def collect(run: str, steps: int, out: str, envs: int = 32, verify: int = 32) -> None:
+class CountingQPolicy(QPolicy):
+    """:class:`QPolicy` of a :class:`RiskMaskedQ` that counts, over the rows still running,
+    the decisions and those whose unmasked greedy action the risk head vetoes."""
+
+    def actions(self, state):
+        act = super().actions(state)
+        with torch.no_grad():
+            obs = torch.from_numpy(self.observe(state))
+            q = self.model.q(obs)
+            q = torch.where(torch.from_numpy(action_mask(state)), q, torch.finfo(q.dtype).min)
+        run = ~state.done
+        self.decisions = getattr(self, "decisions", 0) + int(run.sum())
+        self.vetoed = getattr(self, "vetoed", 0) + int((run & (q.argmax(-1).numpy() != act)).sum())
+        return act
+
+
+def masked_by(model, params, embed_dim: int, spec: str):
+    """The run's Q-network masked by the ``INPUT`` head of a heads file ``HEADS.pt:INPUT@TAU``
+    (``fit``'s output), reading that input's rows."""
+    path, _, rest = spec.rpartition(":")
+    name, _, tau = rest.partition("@")
+    if not path or name not in INPUTS or not tau:
+        raise SystemExit(f"--mask {spec!r} is invalid; valid: HEADS.pt:INPUT@TAU with INPUT "
+                         f"one of {', '.join(INPUTS)}")
+    head = RelationQNetwork(params, embed_dim, observation=name)
+    head.load_state_dict(torch.load(path, weights_only=True)[name])
+    masked = RiskMaskedQ(FirstColumns(model.q, name), head.eval(), float(tau))
+    masked.observation = name
+    return masked
+
+
+def collect(run: str, steps: int, out: str, envs: int = 32, verify: int = 32,
+            mask: str | None = None, stream: int | None = None) -> None:
     torch.set_num_threads(1)
     if Path(out).exists():
         raise SystemExit(f"OUT {out} exists; pick a new file (nothing was written)")
     model, cfg, params = dqfd.load_model(Path(run), "best")
     model.eval()
-    teacher = PlannerTeacher(np.random.default_rng([cfg.seed, 9202]), cfg.teacher,
+    deployed = masked_by(model, params, cfg.embed_dim, mask) if mask else model
+    width = INPUTS[deployed.observation] if mask else obs_mod.CENTRAL_DIM
+    tail = [] if stream is None else [stream]
+    teacher = PlannerTeacher(np.random.default_rng([cfg.seed, 9202, *tail]), cfg.teacher,
                                   record=True)
-    scen_rng = np.random.default_rng([cfg.seed, 9201])  # fresh training scenarios
+    scen_rng = np.random.default_rng([cfg.seed, 9201, *tail])  # fresh training scenarios
     s = core.sample(params, core.keys_from_generator(scen_rng, envs))
     rows, ns, ks = [], [], []
     episodes = collisions = 0
     t0 = time.perf_counter()
     for step in range(steps):
-        obs, mask = obs_mod.central(s), action_mask(s)
+        obs, valid, wide = obs_mod.central(s), action_mask(s), with_vb(s)
         with torch.no_grad():
             q = model.q(torch.from_numpy(obs))
-        taken = greedy_actions(model, obs, mask)
+        taken = greedy_actions(deployed, np.ascontiguousarray(wide[..., :width]) if mask
+                               else obs, valid)
         teacher.counts = (np.zeros((envs, params.n_actions)), np.zeros((envs, params.n_actions)))
-        teacher.verify(s, params, label_actions(q, mask, taken, 2), verify)
+        teacher.verify(s, params, label_actions(q, valid, taken, 2), verify)
         n, k = teacher.counts
         keep = n.sum(axis=1) > 0
-        rows.append(with_vb(s)[keep])
+        rows.append(wide[keep])
         ns.append(n[keep])
         ks.append(k[keep])
         s, done, hit = advance(s, taken, params, scen_rng)
@@ -111,12 +160,57 @@ def collect(run: str, steps: int, out: str, envs: int = 32, verify: int = 32) ->
     print(f"wrote {out}", flush=True)
 
 
+def heads_file(labels: str, updates: int) -> Path:
+    """Where ``fit`` saves the heads fit on the label files ``labels`` (``A.pt+B.pt``)."""
+    files = labels.split("+")
+    return Path(files[0]).with_name("+".join(Path(f).stem for f in files)
+                                    + f".heads{updates}.pt")
+
+
+def export(run: str, labels: str, updates: int, name: str, tau: float, out: str) -> None:
+    import dataclasses
+    import json
+    import shutil
+
+    import yaml
+
+    from dqjl_marl.train import checkpoint as ckpt
+
+    dst = Path(out)
+    if dst.exists():
+        raise SystemExit(f"NEW_RUN {out} exists; pick a new folder (nothing was written)")
+    heads = heads_file(labels, updates)
+    if not heads.is_file() or name not in torch.load(heads, weights_only=True):
+        raise SystemExit(f"no {name} head in {heads}; run fit on {labels} first")
+    src = Path(run) / "checkpoints" / "best.pt"
+    data = ckpt.load(src, dqfd.DQfDTrainer.CHECKPOINT_FORMAT)
+    old, cfg, params = dqfd.load_model(Path(run), "best")
+    conf = yaml.safe_load((Path(run) / "config.yaml").read_text())
+    conf.update(risk_observation=name, risk_tau=float(tau))
+    new_cfg = dataclasses.replace(cfg, risk_observation=name, risk_tau=float(tau))
+    model = dqfd.make_model(new_cfg, params)
+    q = model.q.net if hasattr(model.q, "net") else model.q
+    q.load_state_dict(old.q.state_dict())
+    model.risk.load_state_dict(torch.load(heads, weights_only=True)[name])
+    data["model"] = model.state_dict()
+    data.pop("risk", None)  # the old head's optimizer and rows; the folder does not resume
+    data.pop("format", None)
+    shutil.copytree(run, dst, ignore=shutil.ignore_patterns("*.pt", "eval.json"))
+    (dst / "config.yaml").write_text(yaml.safe_dump(conf, sort_keys=False))
+    ckpt.save(dst / "checkpoints" / "best.pt", data, dqfd.DQfDTrainer.CHECKPOINT_FORMAT)
+    (dst / "refit.json").write_text(json.dumps(
+        {"source_run": run, "labels": labels.split("+"), "updates": updates, "heads": str(heads),
+         "risk_observation": name, "risk_tau": float(tau)}, indent=1))
+    print(f"wrote {dst}", flush=True)
+
+
 def fit(run: str, labels: str, updates: int, which: str, tau: float,
         inputs: list[str]) -> None:
     torch.set_num_threads(1)
     model, cfg, params = dqfd.load_model(Path(run), "best")
-    data = torch.load(labels, map_location="cpu", weights_only=False)
-    obs, n, k = data["obs"], data["n"], data["k"]
+    files = labels.split("+")
+    datas = [torch.load(f, map_location="cpu", weights_only=False) for f in files]
+    obs, n, k = (torch.cat([d[key] for d in datas]) for key in ("obs", "n", "k"))
     N = obs.shape[0]
     g = torch.Generator().manual_seed(cfg.seed)
     perm = torch.randperm(N, generator=g)
@@ -125,7 +219,7 @@ def fit(run: str, labels: str, updates: int, which: str, tau: float,
     batches = torch.randint(boot.numel(), (updates, 128), generator=g)  # paired across inputs
     state = scenarios(which, params)
     _, siren, _ = rollout(params, resolve_policy("siren"), state, seed=0)
-    heads_path = Path(labels).with_suffix(f".heads{updates}.pt")
+    heads_path = heads_file(labels, updates)
     saved = torch.load(heads_path, weights_only=True) if heads_path.exists() else {}
     for name in inputs:
         F = INPUTS[name]
@@ -145,16 +239,26 @@ def fit(run: str, labels: str, updates: int, which: str, tau: float,
               flush=True)
         masked = RiskMaskedQ(FirstColumns(model.q, name), head, tau)
         masked.observation = name
-        report(f"{run} inputs {name:11s} tau {tau:.3f}", QPolicy(masked, name=f"{name}@{tau}"),
-               params, state, siren)
+        pol = CountingQPolicy(masked, name=f"{name}@{tau}")
+        report(f"{run} inputs {name:11s} tau {tau:.3f}", pol, params, state, siren)
+        print(f"  vetoes {pol.vetoed} of {pol.decisions} greedy actions "
+              f"({100 * pol.vetoed / max(pol.decisions, 1):.1f}%)", flush=True)
 
 
 if __name__ == "__main__":
     a = sys.argv[1:]
     if a[0] == "collect":
-        collect(a[1], int(a[2]), a[3])
+        bad = len(a[4:]) % 2
+        opt = {} if bad else dict(zip(a[4::2], a[5::2], strict=True))
+        if bad or set(opt) - {"--mask", "--stream"}:
+            raise SystemExit(f"collect options {a[4:]} are invalid; valid: --mask "
+                             "HEADS.pt:INPUT@TAU, --stream S")
+        collect(a[1], int(a[2]), a[3], mask=opt.get("--mask"),
+                stream=int(opt["--stream"]) if "--stream" in opt else None)
     elif a[0] == "fit":
         fit(a[1], a[2], int(a[3]), a[4], float(a[5]),
             a[6].split(",") if len(a) > 6 else list(INPUTS))
+    elif a[0] == "export":
+        export(a[1], a[2], int(a[3]), a[4], float(a[5]), a[6])
     else:
-        raise SystemExit(f"command {a[0]!r} is invalid; valid: collect, fit")
+        raise SystemExit(f"command {a[0]!r} is invalid; valid: collect, fit, export")

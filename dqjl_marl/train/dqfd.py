@@ -31,8 +31,9 @@ adds are the ingredients of the learning issue, each one switchable in the recip
    the rows it reads (``observation``): the paper's ``central`` ``[x, y, v, z, b*, l]``, or
    ``reported``, which adds the flag a connected vehicle reports once its driver has reacted
    (what the planner teacher's ``belief=reported`` knows; docs/model.md §6); and, with the
-   planner teacher, a learned **risk head** (``risk_head``, ``risk_tau``, ``risk_verify``;
-   :mod:`dqjl_marl.train.risk_head`) trained on the teacher's rollouts, masking risky actions.
+   planner teacher, a learned **risk head** (``risk_head``, ``risk_tau``, ``risk_verify``,
+   ``risk_observation``: the rows it reads; :mod:`dqjl_marl.train.risk_head`) trained on the
+   teacher's rollouts, masking risky actions.
 
 At evaluation only the greedy network acts (``QPolicy``: masked argmax over the valid actions):
 no demonstrator, shield or guide is in the loop. Rewards are multiplied by ``reward_scale``
@@ -52,8 +53,6 @@ import torch
 from dqjl_marl import core
 from dqjl_marl.config import ConfigError, from_mapping, override, read_yaml
 from dqjl_marl.core.observation import learner_observation
-from dqjl_marl.core.params import Params
-from dqjl_marl.core.state import State
 from dqjl_marl.train import central_dqn as cdqn
 from dqjl_marl.train.dqfd_learner import (  # noqa: F401 (re-exported)
     DQfDUpdater,
@@ -68,17 +67,18 @@ from dqjl_marl.train.risk_head import RiskLearner, RiskReplay
 from dqjl_marl.train.seeding import seed_everything
 from dqjl_marl.train.seq_replay import SeqReplay
 from dqjl_marl.train.teachers import (  # noqa: F401 (re-exported)
+    EXPLORE_SETS,
     PLANNER_TEACHER,
     PlannerTeacher,
     check_teacher,
     demonstrator_actions,
+    exploratory_actions,
     make_teacher,
     next_lane0_actions,
 )
 
 ALGORITHM = "dqfd"
 DEMONSTRATORS = ("safe_sequential", "none")
-EXPLORE_SETS = ("valid", "shield", "candidates")
 
 
 def check_shared_dqfd_fields(cfg: Any):
@@ -153,6 +153,7 @@ class DQfDConfig:
     risk_head: bool
     risk_tau: float
     risk_verify: int
+    risk_observation: Literal["central", "reported"]
     demo_transitions: int
     demo_ratio: float
     demo_loss: Literal["margin", "ce"]
@@ -178,11 +179,12 @@ class DQfDConfig:
     out_dir: str
     progress: bool
 
-    LEGACY_DEFAULTS: ClassVar[dict[str, Any]] = {"observation": "central", "teacher": {},
-                                                 "risk_head": False, "risk_tau": 0.05,
-                                                 "risk_verify": 0}
-    """Keys added after the first runs, with the value those runs trained with (a run folder
-    written before them loads, evaluates and resumes as trained)."""
+    LEGACY_DEFAULTS: ClassVar[dict[str, Any]] = {
+        "observation": "central", "teacher": {}, "risk_head": False, "risk_tau": 0.05,
+        "risk_verify": 0, "risk_observation": lambda run: run.get("observation", "central")}
+    """Keys added after the first runs, with the value those runs trained with (a callable: of
+    the run's mapping), so a run folder written before them loads, evaluates and resumes as
+    trained."""
 
     @property
     def variant(self) -> str:
@@ -217,39 +219,6 @@ def load_dqfd_config(path: Path, overrides: dict[str, Any] | None = None, data=N
     return cfg
 
 
-def exploratory_actions(
-    kind: str, state: State, params: Params, mask: np.ndarray, rng: np.random.Generator,
-    demo: np.ndarray | None = None,
-) -> np.ndarray:
-    """``(B,)`` exploratory actions drawn uniformly from the set ``kind``:
-
-    - ``valid``: every valid action (the plain validity mask);
-    - ``shield``: what the rule shield passes: nobody, or the ``safe_sequential`` action;
-    - ``candidates``: nobody, the ``safe_sequential`` action or the rearmost uninstructed lane-0
-      vehicle (duplicates collapse: the draw is uniform over the distinct ones).
-
-    Every returned action is valid (``mask`` true): the shield set is a subset of the valid
-    actions by construction, and ``K`` (nobody) is always valid. ``demo``: the
-    ``safe_sequential`` actions of ``state`` when the caller has them already.
-    """
-    K = state.n_slots
-    if kind == "valid":
-        return cdqn.random_valid_actions(rng, mask)
-    if demo is None:
-        demo = demonstrator_actions(state, params)
-    cands = [np.full(state.batch_size, K), demo]
-    if kind == "candidates":
-        cands.append(next_lane0_actions(state))
-    elif kind != "shield":
-        raise ValueError(f"explore {kind!r} is invalid; valid: {', '.join(EXPLORE_SETS)}")
-    c = np.stack(cands, axis=1)  # (B, C)
-    distinct = np.ones(c.shape, dtype=bool)
-    for j in range(1, c.shape[1]):
-        distinct[:, j] = (c[:, j : j + 1] != c[:, :j]).all(axis=1)
-    pick = cdqn.random_valid_actions(rng, distinct)
-    return c[np.arange(len(c)), pick]
-
-
 def linear(start: float, end: float, steps: int, t: int) -> float:
     return start + (end - start) * min(1.0, t / steps)
 
@@ -280,8 +249,9 @@ class DQfDTrainer(cdqn.CentralDQNTrainer):
         self.state = self._fresh_states()
 
         # model and loss ----------------------------------------------------------------------
-        self.observe, n_features = learner_observation(cfg.observation)
         self.model = make_model(cfg, self.params).to(self.device)
+        # the rows the model reads (with risk_observation, the wider of its two parts')
+        self.observe, n_features = learner_observation(self.model.observation)
         q_net = self.model.q if cfg.risk_head else self.model
         self.updater = DQfDUpdater(q_net, cfg, self.params, self.device)
         self.q_values = self._q_cpu  # the risk head's mask included (the recipe's greedy action)

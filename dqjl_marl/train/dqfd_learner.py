@@ -16,24 +16,57 @@ from dqjl_marl.train.set_networks import make_set_network
 from dqjl_marl.train.updaters import gradient_step, masked_values
 
 
-def make_network(cfg: Any, params: Params) -> nn.Module:
+def make_network(cfg: Any, params: Params, observation: str | None = None) -> nn.Module:
     """The recipe's Q-network: ``(..., K, F) -> (..., K + 1)`` (``F`` features of the recipe's
-    ``observation``; recipes without the key read the paper's ``central`` rows)."""
-    observation = getattr(cfg, "observation", "central")
+    ``observation``, or of ``observation`` if given; recipes without the key read the paper's
+    ``central`` rows)."""
+    observation = observation or getattr(cfg, "observation", "central")
     if cfg.network == "mlp":
         return QNetwork(params, cfg.hidden, observation)
     return make_set_network(params, cfg.network, cfg.embed_dim, observation)
 
 
+def model_observation(cfg: Any) -> str:
+    """The rows the recipe's model reads: its ``observation``, or with a risk head reading
+    other rows (``risk_observation``) the wider of the two."""
+    from dqjl_marl.core.observation import learner_observation
+
+    names = [getattr(cfg, "observation", "central")]
+    if getattr(cfg, "risk_head", False):
+        names.append(getattr(cfg, "risk_observation", names[0]))
+    return max(names, key=lambda name: learner_observation(name)[1])
+
+
+def _reading(net: nn.Module, name: str, wide: str) -> nn.Module:
+    """``net`` (of the rows ``name``) reading the model's rows ``wide``: their leading
+    columns (:class:`~dqjl_marl.train.risk_head.Columns`) where they are wider."""
+    if name == wide:
+        return net
+    from dqjl_marl.core.observation import learner_observation
+    from dqjl_marl.train.risk_head import Columns
+
+    return Columns(net, learner_observation(name)[1], wide)
+
+
+def make_q_network(cfg: Any, params: Params) -> nn.Module:
+    """The recipe's Q-network, reading the model's rows (:func:`model_observation`)."""
+    return _reading(make_network(cfg, params), getattr(cfg, "observation", "central"),
+                    model_observation(cfg))
+
+
 def make_model(cfg: Any, params: Params) -> nn.Module:
     """The recipe's model: its Q-network, or with ``risk_head`` a
     :class:`~dqjl_marl.train.risk_head.RiskMaskedQ` of two networks of that shape (the
-    Q-values and the predicted collision logits)."""
+    Q-values and the predicted collision logits), the risk head reading the rows of
+    ``risk_observation``; where the two differ, the model reads the wider rows and each
+    network its own leading columns."""
     if not getattr(cfg, "risk_head", False):
         return make_network(cfg, params)
     from dqjl_marl.train.risk_head import RiskMaskedQ
 
-    return RiskMaskedQ(make_network(cfg, params), make_network(cfg, params), cfg.risk_tau)
+    risk_obs = getattr(cfg, "risk_observation", cfg.observation)
+    risk = _reading(make_network(cfg, params, risk_obs), risk_obs, model_observation(cfg))
+    return RiskMaskedQ(make_q_network(cfg, params), risk, cfg.risk_tau)
 
 
 def demo_loss(kind: str, q: torch.Tensor, mask: torch.Tensor, expert: torch.Tensor,
@@ -77,7 +110,7 @@ class DQfDUpdater:
     @staticmethod
     def make_target(cfg: Any, params: Params) -> nn.Module:
         """A fresh network of the online one's shape (the target network)."""
-        return make_network(cfg, params)
+        return make_q_network(cfg, params)
 
     def update(
         self, batch: dict[str, torch.Tensor], n_demo: int, agent_weight: float = 0.0

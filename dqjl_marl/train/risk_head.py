@@ -45,6 +45,21 @@ class RiskMaskedQ(nn.Module):
         return torch.where(self.veto(obs), torch.finfo(q.dtype).min, q)
 
 
+class Columns(nn.Module):
+    """``net`` reading the first ``width`` columns of wider rows: the Q-network or the risk
+    head of a :class:`RiskMaskedQ` whose two parts read different observations
+    (``risk_observation``; the learner observations share their leading columns, docs/model.md
+    §6). ``observation`` names the wider rows the model is given."""
+
+    def __init__(self, net: nn.Module, width: int, observation: str) -> None:
+        super().__init__()
+        self.net, self.width, self.observation = net, int(width), observation
+        self.n_slots = net.n_slots
+
+    def forward(self, obs: torch.Tensor) -> torch.Tensor:
+        return self.net(obs[..., : self.width])
+
+
 def risk_loss(logits: torch.Tensor, n: torch.Tensor, k: torch.Tensor,
               weight: float = 0.0) -> torch.Tensor:
     """Cross-entropy of the predicted collision logits ``(N, A)`` against each labelled

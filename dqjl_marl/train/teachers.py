@@ -1,8 +1,8 @@
 """The demonstrators of the learning recipes (``demo_policy``): ``safe_sequential`` as a pure
 function, and the Monte Carlo planner as a teacher (:data:`PLANNER_TEACHER`, updated by a
-recipe's ``teacher`` options); and the planner's pipelined pull-over as a scalar action (the
-``candidates`` exploration set). Split from :mod:`dqjl_marl.train.dqfd`, which re-exports every
-name."""
+recipe's ``teacher`` options); the planner's pipelined pull-over as a scalar action; and the
+exploration sets built from them (``explore``: :func:`exploratory_actions`). Split from
+:mod:`dqjl_marl.train.dqfd`, which re-exports every name."""
 
 from __future__ import annotations
 
@@ -149,3 +149,41 @@ def next_lane0_actions(state: State) -> np.ndarray:
     can = core.observation.instructable(state) & (state.lane == 0)
     score = np.where(can, state.x, np.inf)
     return np.where(can.any(axis=1), score.argmin(axis=1), state.n_slots)
+
+
+EXPLORE_SETS = ("valid", "shield", "candidates")
+
+
+def exploratory_actions(
+    kind: str, state: State, params: Params, mask: np.ndarray, rng: np.random.Generator,
+    demo: np.ndarray | None = None,
+) -> np.ndarray:
+    """``(B,)`` exploratory actions drawn uniformly from the set ``kind``:
+
+    - ``valid``: every valid action (the plain validity mask);
+    - ``shield``: what the rule shield passes: nobody, or the ``safe_sequential`` action;
+    - ``candidates``: nobody, the ``safe_sequential`` action or the rearmost uninstructed lane-0
+      vehicle (duplicates collapse: the draw is uniform over the distinct ones).
+
+    Every returned action is valid (``mask`` true): the shield set is a subset of the valid
+    actions by construction, and ``K`` (nobody) is always valid. ``demo``: the
+    ``safe_sequential`` actions of ``state`` when the caller has them already.
+    """
+    from dqjl_marl.train.central_dqn import random_valid_actions
+
+    K = state.n_slots
+    if kind == "valid":
+        return random_valid_actions(rng, mask)
+    if demo is None:
+        demo = demonstrator_actions(state, params)
+    cands = [np.full(state.batch_size, K), demo]
+    if kind == "candidates":
+        cands.append(next_lane0_actions(state))
+    elif kind != "shield":
+        raise ValueError(f"explore {kind!r} is invalid; valid: {', '.join(EXPLORE_SETS)}")
+    c = np.stack(cands, axis=1)  # (B, C)
+    distinct = np.ones(c.shape, dtype=bool)
+    for j in range(1, c.shape[1]):
+        distinct[:, j] = (c[:, j : j + 1] != c[:, :j]).all(axis=1)
+    pick = random_valid_actions(rng, distinct)
+    return c[np.arange(len(c)), pick]

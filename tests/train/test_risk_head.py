@@ -226,3 +226,54 @@ def test_smoke_run_learns_a_risk_head_that_masks_the_greedy_action(tmp_path):
         s, _ = core.step(s, core.central_instructions(s, a), p)
         if s.done.all():
             break
+
+
+def test_risk_observation_gives_the_head_its_own_rows_and_the_q_network_its_own():
+    """``risk_observation: reported``: the model reads the wider ``reported`` rows, the
+    Q-network their ``central`` columns only, the risk head all of them (the reacted flag
+    moves the risk logits, never the Q-values); a run written before the key gets its
+    ``observation``'s value (as ``risk_tau``, the key is read only with a risk head)."""
+    from dqjl_marl.config import ConfigError
+    from dqjl_marl.runs import with_legacy_defaults
+    from dqjl_marl.train.config import load_config
+    from dqjl_marl.train.risk_head import Columns
+
+    cfg = load_config("distill_central", {"risk_observation": "reported", "embed_dim": 8})
+    p, s = _states(n=8)
+    torch.manual_seed(0)
+    model = dqfd.make_model(cfg, p).eval()
+    assert model.observation == "reported"
+    assert isinstance(model.q, Columns) and model.risk.observation == "reported"
+    obs = torch.from_numpy(core.observation.central_reported(s))
+    flipped = obs.clone()
+    flipped[..., -1] = 1.0 - flipped[..., -1]
+    with torch.no_grad():
+        assert torch.equal(model.q(obs), model.q.net(obs[..., :6]))
+        assert torch.equal(model.q(obs), model.q(flipped))
+        assert not torch.equal(model.risk(obs), model.risk(flipped))
+        expect = torch.where(model.veto(obs), torch.finfo(torch.float32).min, model.q(obs))
+        assert torch.equal(model(obs), expect)
+    plain = dqfd.make_model(load_config("distill_central", {"embed_dim": 8}), p)
+    assert plain.observation == "central" and not isinstance(plain.q, Columns)
+    assert with_legacy_defaults(dqfd.DQfDConfig, {"observation": "reported"})[
+        "risk_observation"] == "reported"
+    with pytest.raises(ConfigError, match=r"risk_observation"):
+        load_config("distill_central", {"risk_observation": "local"})
+
+
+def test_smoke_run_with_a_reported_risk_head(tmp_path):
+    """A run whose risk head reads ``reported`` trains, stores 7-column risk rows, and loads
+    as a policy reading those rows."""
+    from dqjl_marl.train import checkpoint as ckpt
+    from dqjl_marl.train.policy import load_policy
+
+    run = tmp_path / "run"
+    res = train_cli(["--config", "distill_central", "--run-dir", str(run), *TINY,
+                     "risk_observation=reported", "eval_episodes=0"])
+    assert res.exit_code == 0, res.output
+    data = ckpt.load(run / "checkpoints" / "last.pt", dqfd.DQfDTrainer.CHECKPOINT_FORMAT)
+    assert data["risk"]["replay"]["obs"].shape[-1] == 7
+    pol = load_policy(run)
+    assert pol.model.observation == "reported"
+    _, s = _states(n=4)
+    assert pol.observe(s).shape[-1] == 7 and pol.actions(s).shape == (4,)
