@@ -29,8 +29,11 @@ on the union of the label files (heads saved beside the first, named after all o
 ``export`` writes a run folder of the run's Q-network and the ``INPUT`` head ``fit`` saved for
 those label files (config ``risk_observation: INPUT``, ``risk_tau: TAU``; its ``best``
 checkpoint only, so it evaluates but does not resume) that ``dqjl evaluate`` reads as any run.
-``fit`` also prints the share of the greedy (unmasked) actions the head vetoes along the
-masked policy's own episodes, to compare heads at matched veto rates.
+An ``INPUT`` of ``fit`` (and of ``--mask`` and ``export``) may be ``INPUT/J``: the ``J``-th
+further fit on the same rows (same held-out 10%, its own bootstrap, batches and
+initialisation), for the fit-to-fit spread. ``fit`` also prints the share of the greedy
+(unmasked) actions the head vetoes along the masked policy's own episodes, to compare heads
+at matched veto rates.
 """
 
 from __future__ import annotations
@@ -106,12 +109,13 @@ def masked_by(model, params, embed_dim: int, spec: str):
     """The run's Q-network masked by the ``INPUT`` head of a heads file ``HEADS.pt:INPUT@TAU``
     (``fit``'s output), reading that input's rows."""
     path, _, rest = spec.rpartition(":")
-    name, _, tau = rest.partition("@")
+    key, _, tau = rest.partition("@")
+    name = key.partition("/")[0]
     if not path or name not in INPUTS or not tau:
-        raise SystemExit(f"--mask {spec!r} is invalid; valid: HEADS.pt:INPUT@TAU with INPUT "
+        raise SystemExit(f"--mask {spec!r} is invalid; valid: HEADS.pt:INPUT[/J]@TAU with INPUT "
                          f"one of {', '.join(INPUTS)}")
     head = RelationQNetwork(params, embed_dim, observation=name)
-    head.load_state_dict(torch.load(path, weights_only=True)[name])
+    head.load_state_dict(torch.load(path, weights_only=True)[key])
     masked = RiskMaskedQ(FirstColumns(model.q, name), head.eval(), float(tau))
     masked.observation = name
     return masked
@@ -180,18 +184,19 @@ def export(run: str, labels: str, updates: int, name: str, tau: float, out: str)
     if dst.exists():
         raise SystemExit(f"NEW_RUN {out} exists; pick a new folder (nothing was written)")
     heads = heads_file(labels, updates)
-    if not heads.is_file() or name not in torch.load(heads, weights_only=True):
+    if not heads.is_file() or name not in torch.load(heads, weights_only=True):  # INPUT[/J]
         raise SystemExit(f"no {name} head in {heads}; run fit on {labels} first")
     src = Path(run) / "checkpoints" / "best.pt"
     data = ckpt.load(src, dqfd.DQfDTrainer.CHECKPOINT_FORMAT)
     old, cfg, params = dqfd.load_model(Path(run), "best")
     conf = yaml.safe_load((Path(run) / "config.yaml").read_text())
+    key, name = name, name.partition("/")[0]
     conf.update(risk_observation=name, risk_tau=float(tau))
     new_cfg = dataclasses.replace(cfg, risk_observation=name, risk_tau=float(tau))
     model = dqfd.make_model(new_cfg, params)
     q = model.q.net if hasattr(model.q, "net") else model.q
     q.load_state_dict(old.q.state_dict())
-    model.risk.load_state_dict(torch.load(heads, weights_only=True)[name])
+    model.risk.load_state_dict(torch.load(heads, weights_only=True)[key])
     data["model"] = model.state_dict()
     data.pop("risk", None)  # the old head's optimizer and rows; the folder does not resume
     data.pop("format", None)
@@ -200,7 +205,7 @@ def export(run: str, labels: str, updates: int, name: str, tau: float, out: str)
     ckpt.save(dst / "checkpoints" / "best.pt", data, dqfd.DQfDTrainer.CHECKPOINT_FORMAT)
     (dst / "refit.json").write_text(json.dumps(
         {"source_run": run, "labels": labels.split("+"), "updates": updates, "heads": str(heads),
-         "risk_observation": name, "risk_tau": float(tau)}, indent=1))
+         "head": key, "risk_observation": name, "risk_tau": float(tau)}, indent=1))
     print(f"wrote {dst}", flush=True)
 
 
@@ -215,16 +220,26 @@ def fit(run: str, labels: str, updates: int, which: str, tau: float,
     g = torch.Generator().manual_seed(cfg.seed)
     perm = torch.randperm(N, generator=g)
     val, train = perm[: N // 10], perm[N // 10:]
-    boot = train[torch.randint(train.numel(), (train.numel(),), generator=g)]
-    batches = torch.randint(boot.numel(), (updates, 128), generator=g)  # paired across inputs
+    g_state = g.get_state()
     state = scenarios(which, params)
     _, siren, _ = rollout(params, resolve_policy("siren"), state, seed=0)
     heads_path = heads_file(labels, updates)
     saved = torch.load(heads_path, weights_only=True) if heads_path.exists() else {}
     for name in inputs:
-        F = INPUTS[name]
-        torch.manual_seed(cfg.seed + 100)
-        head = RelationQNetwork(params, cfg.embed_dim, observation=name)
+        base, _, rep_no = name.partition("/")  # INPUT/J: the J-th independent fit (J >= 1)
+        if base not in INPUTS or (rep_no and not rep_no.isdigit()):
+            raise SystemExit(f"input {name!r} is invalid; valid: one of {', '.join(INPUTS)}, "
+                             "optionally /J for the J-th further fit")
+        j = int(rep_no or 0)
+        if j:  # the same held-out rows; its own bootstrap, batches and initialisation
+            g.manual_seed(cfg.seed + 1000 * j)
+        else:
+            g.set_state(g_state)
+        boot = train[torch.randint(train.numel(), (train.numel(),), generator=g)]
+        batches = torch.randint(boot.numel(), (updates, 128), generator=g)  # paired across inputs
+        F = INPUTS[base]
+        torch.manual_seed(cfg.seed + 100 + j)
+        head = RelationQNetwork(params, cfg.embed_dim, observation=base)
         rep = {"obs": obs[..., :F], "n": n, "k": k}
         if name in saved:
             head.load_state_dict(saved[name])
@@ -237,8 +252,8 @@ def fit(run: str, labels: str, updates: int, which: str, tau: float,
         head.eval()
         print(f"{name}: val loss {val_loss(head, rep, val):.4f} ({val.numel()} of {N} rows)",
               flush=True)
-        masked = RiskMaskedQ(FirstColumns(model.q, name), head, tau)
-        masked.observation = name
+        masked = RiskMaskedQ(FirstColumns(model.q, base), head, tau)
+        masked.observation = base
         pol = CountingQPolicy(masked, name=f"{name}@{tau}")
         report(f"{run} inputs {name:11s} tau {tau:.3f}", pol, params, state, siren)
         print(f"  vetoes {pol.vetoed} of {pol.decisions} greedy actions "
