@@ -95,6 +95,10 @@ def run_study(
         raise ValueError(f"systems {list(spec.systems)} invalid; valid: {', '.join(SYSTEMS)}")
     if any(s in RL_SYSTEMS for s in spec.systems) and not spec.policy:
         raise ValueError("the RL systems need --policy (a registry name or a trained run folder)")
+    if any(s in RL_SYSTEMS for s in spec.systems):
+        from dqjl_marl.train.resolve import check_policy_spec
+
+        check_policy_spec(spec.policy)  # a bad --policy stops here, before the folder is made
     for key, val in (faults or {}).items():
         if val not in FAULTS:
             raise ValueError(f"fault {key!r}: {val!r} is invalid; valid: {FAULTS}")

@@ -35,6 +35,24 @@ def parse_policy_spec(spec: str) -> tuple[str, dict[str, Any]]:
     return name, kwargs
 
 
+def _unknown(name: str) -> ConfigError:
+    from dqjl_marl.policies import REGISTRY
+
+    return ConfigError(f"unknown policy {name!r}; available: {', '.join(sorted(REGISTRY))}, or "
+                       "a trained run directory")
+
+
+def check_policy_spec(spec: str) -> None:
+    """Raise :func:`resolve_policy`'s error for a ``spec`` that is neither a registry name nor
+    a folder, loading nothing (for callers that resolve it later, e.g. in worker processes,
+    so that a typo stops them before they write anything)."""
+    from dqjl_marl.policies import REGISTRY
+
+    name = str(spec) if str(spec) in REGISTRY else parse_policy_spec(str(spec))[0]
+    if name not in REGISTRY and not Path(name).is_dir():
+        raise _unknown(name)
+
+
 def resolve_policy(spec: str | Path | Policy, shield: str | None = None,
                    checkpoint: str = "best") -> Policy:
     """The one "registry name or run folder -> Policy" of the package.
@@ -67,10 +85,7 @@ def resolve_policy(spec: str | Path | Policy, shield: str | None = None,
             policy = load_policy(name) if checkpoint == "best" else load_policy(name, checkpoint)
         else:
             if name not in REGISTRY:
-                raise ConfigError(
-                    f"unknown policy {name!r}; available: {', '.join(sorted(REGISTRY))}, or a"
-                    " trained run directory"
-                )
+                raise _unknown(name)
             try:
                 policy = make_policy(name, **kwargs)
             except TypeError as exc:

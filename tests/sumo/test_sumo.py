@@ -181,6 +181,17 @@ def test_study_survives_killed_hung_and_failing_episodes_and_resumes(tmp_path):
         assert len(list(csv.DictReader(fh))) == 8
 
 
+def test_a_bad_policy_stops_the_study_before_it_writes(tmp_path):
+    from dqjl_marl.config import ConfigError
+    from dqjl_marl.experiments.sensitivity import StudySpec, run_study
+
+    spec = StudySpec(suite="smoke_grid", systems=("siren", "rl_closed_loop"),
+                     policy=str(tmp_path / "no_such_run"), indices=(0,))
+    with pytest.raises(ConfigError, match=r"unknown policy .*no_such_run.*trained run"):
+        run_study(spec, tmp_path / "study", workers=1, progress=False)
+    assert not (tmp_path / "study").exists()
+
+
 def test_sumo_is_imported_lazily():
     import subprocess
     import sys
