@@ -248,7 +248,9 @@ def fit(run: str, labels: str, updates: int, which: str, tau: float,
             train_head(head, rep, (boot[i] for i in batches), cfg.lr, cfg.grad_clip)
             print(f"{name}: {updates} updates in {time.perf_counter() - t:.0f} s", flush=True)
             saved[name] = head.state_dict()
-            torch.save(saved, heads_path)
+            tmp = heads_path.with_suffix(".tmp")  # atomic: a crash keeps the earlier heads
+            torch.save(saved, tmp)
+            tmp.replace(heads_path)
         head.eval()
         print(f"{name}: val loss {val_loss(head, rep, val):.4f} ({val.numel()} of {N} rows)",
               flush=True)
