@@ -53,7 +53,7 @@ from dqjl_marl.train import dqfd
 from dqjl_marl.train.central_dqn import greedy_actions
 from dqjl_marl.train.qpolicy import QPolicy
 from dqjl_marl.train.resolve import resolve_policy
-from dqjl_marl.train.risk_head import RiskMaskedQ
+from dqjl_marl.train.risk_head import Columns, RiskMaskedQ
 from dqjl_marl.train.set_networks import RelationQNetwork
 from dqjl_marl.train.teachers import PlannerTeacher
 
@@ -78,15 +78,10 @@ obs_mod.LEARNER_OBSERVATIONS["reported_vb"] = (with_vb, (*obs_mod.REPORTED_FEATU
 INPUTS = {"central": 6, "reported": 7, "reported_vb": 8}
 
 
-class FirstColumns(torch.nn.Module):
-    """A network of the ``central`` rows reading the first six columns of wider rows."""
-
-    def __init__(self, net: torch.nn.Module, observation: str) -> None:
-        super().__init__()
-        self.net, self.n_slots, self.observation = net, net.n_slots, observation
-
-    def forward(self, obs: torch.Tensor) -> torch.Tensor:
-        return self.net(obs[..., : obs_mod.CENTRAL_DIM])
+def masked_q(model, head, name: str, tau: float) -> RiskMaskedQ:
+    """The run's Q-network (its ``central`` columns, :class:`Columns`) masked at ``tau`` by
+    ``head``, which reads the rows ``name``; the model reads those rows."""
+    return RiskMaskedQ(Columns(model.q, obs_mod.CENTRAL_DIM, name), head.eval(), tau)
 
 
 class CountingQPolicy(QPolicy):
@@ -116,9 +111,7 @@ def masked_by(model, params, embed_dim: int, spec: str):
                          f"one of {', '.join(INPUTS)}")
     head = RelationQNetwork(params, embed_dim, observation=name)
     head.load_state_dict(torch.load(path, weights_only=True)[key])
-    masked = RiskMaskedQ(FirstColumns(model.q, name), head.eval(), float(tau))
-    masked.observation = name
-    return masked
+    return masked_q(model, head, name, float(tau))
 
 
 def collect(run: str, steps: int, out: str, envs: int = 32, verify: int = 32,
@@ -187,15 +180,16 @@ def export(run: str, labels: str, updates: int, name: str, tau: float, out: str)
     if not heads.is_file() or name not in torch.load(heads, weights_only=True):  # INPUT[/J]
         raise SystemExit(f"no {name} head in {heads}; run fit on {labels} first")
     src = Path(run) / "checkpoints" / "best.pt"
-    data = ckpt.load(src, dqfd.DQfDTrainer.CHECKPOINT_FORMAT)
-    old, cfg, params = dqfd.load_model(Path(run), "best")
+    data = ckpt.load(src, dqfd.DQfDTrainer.CHECKPOINT_FORMAT)  # read once: weights and the rest
+    cfg = dqfd.load_run_config(Path(run))
+    params = dqfd.cdqn.scenario_params(cfg.scenario, cfg.env_overrides)
     conf = yaml.safe_load((Path(run) / "config.yaml").read_text())
     key, name = name, name.partition("/")[0]
     conf.update(risk_observation=name, risk_tau=float(tau))
     new_cfg = dataclasses.replace(cfg, risk_observation=name, risk_tau=float(tau))
     model = dqfd.make_model(new_cfg, params)
     q = model.q.net if hasattr(model.q, "net") else model.q
-    q.load_state_dict(old.q.state_dict())
+    q.load_state_dict({k[2:]: v for k, v in data["model"].items() if k.startswith("q.")})
     model.risk.load_state_dict(torch.load(heads, weights_only=True)[key])
     data["model"] = model.state_dict()
     data.pop("risk", None)  # the old head's optimizer and rows; the folder does not resume
@@ -254,9 +248,7 @@ def fit(run: str, labels: str, updates: int, which: str, tau: float,
         head.eval()
         print(f"{name}: val loss {val_loss(head, rep, val):.4f} ({val.numel()} of {N} rows)",
               flush=True)
-        masked = RiskMaskedQ(FirstColumns(model.q, base), head, tau)
-        masked.observation = base
-        pol = CountingQPolicy(masked, name=f"{name}@{tau}")
+        pol = CountingQPolicy(masked_q(model, head, base, tau), name=f"{name}@{tau}")
         report(f"{run} inputs {name:11s} tau {tau:.3f}", pol, params, state, siren)
         print(f"  vetoes {pol.vetoed} of {pol.decisions} greedy actions "
               f"({100 * pol.vetoed / max(pol.decisions, 1):.1f}%)", flush=True)

@@ -10,6 +10,7 @@ from typing import Any
 import torch
 from torch import nn
 
+from dqjl_marl.core.observation import learner_observation
 from dqjl_marl.core.params import Params
 from dqjl_marl.train.networks import QNetwork
 from dqjl_marl.train.set_networks import make_set_network
@@ -29,8 +30,6 @@ def make_network(cfg: Any, params: Params, observation: str | None = None) -> nn
 def model_observation(cfg: Any) -> str:
     """The rows the recipe's model reads: its ``observation``, or with a risk head reading
     other rows (``risk_observation``) the wider of the two."""
-    from dqjl_marl.core.observation import learner_observation
-
     names = [getattr(cfg, "observation", "central")]
     if getattr(cfg, "risk_head", False):
         names.append(getattr(cfg, "risk_observation", names[0]))
@@ -42,7 +41,6 @@ def _reading(net: nn.Module, name: str, wide: str) -> nn.Module:
     columns (:class:`~dqjl_marl.train.risk_head.Columns`) where they are wider."""
     if name == wide:
         return net
-    from dqjl_marl.core.observation import learner_observation
     from dqjl_marl.train.risk_head import Columns
 
     return Columns(net, learner_observation(name)[1], wide)

@@ -169,6 +169,7 @@ def exploratory_actions(
     actions by construction, and ``K`` (nobody) is always valid. ``demo``: the
     ``safe_sequential`` actions of ``state`` when the caller has them already.
     """
+    # here, not at the top: this module stays free of torch, which central_dqn imports
     from dqjl_marl.train.central_dqn import random_valid_actions
 
     K = state.n_slots
