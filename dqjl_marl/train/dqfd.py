@@ -54,6 +54,7 @@ from dqjl_marl import core
 from dqjl_marl.config import ConfigError, from_mapping, override, read_yaml
 from dqjl_marl.core.observation import learner_observation
 from dqjl_marl.train import central_dqn as cdqn
+from dqjl_marl.train import checkpoint as ckpt
 from dqjl_marl.train.dqfd_learner import (  # noqa: F401 (re-exported)
     DQfDUpdater,
     _valid_mask,
@@ -154,6 +155,9 @@ class DQfDConfig:
     risk_tau: float
     risk_verify: int
     risk_observation: Literal["central", "reported"]
+    risk_rounds: int
+    risk_round_steps: int
+    risk_round_updates: int
     demo_transitions: int
     demo_ratio: float
     demo_loss: Literal["margin", "ce"]
@@ -181,7 +185,8 @@ class DQfDConfig:
 
     LEGACY_DEFAULTS: ClassVar[dict[str, Any]] = {
         "observation": "central", "teacher": {}, "risk_head": False, "risk_tau": 0.05,
-        "risk_verify": 0, "risk_observation": lambda run: run.get("observation", "central")}
+        "risk_verify": 0, "risk_observation": lambda run: run.get("observation", "central"),
+        "risk_rounds": 0, "risk_round_steps": 2500, "risk_round_updates": 8000}
     """Keys added after the first runs, with the value those runs trained with (a callable: of
     the run's mapping), so a run folder written before them loads, evaluates and resumes as
     trained."""
@@ -204,6 +209,11 @@ class DQfDConfig:
         need(0.0 < self.risk_tau < 1.0, "risk_tau", "in (0, 1)")
         need(self.risk_verify == 0 or (self.risk_verify >= 1 and self.risk_head),
              "risk_verify", "0, or >= 1 rollouts with risk_head true")
+        need(self.risk_rounds == 0 or (self.risk_rounds >= 1 and self.risk_verify >= 1),
+             "risk_rounds", "0, or >= 1 rounds with risk_head true and risk_verify >= 1 (the "
+             "rounds' labels are risk_verify rollouts)")
+        need(self.risk_round_steps >= 1, "risk_round_steps", ">= 1 batched steps")
+        need(self.risk_round_updates >= 1, "risk_round_updates", ">= 1 updates")
 
 
 def is_dqfd_mapping(data: Any) -> bool:
@@ -425,8 +435,17 @@ class DQfDTrainer(cdqn.CentralDQNTrainer):
 
     def finish(self) -> dict[str, Any]:
         self.model.cpu()
+        if self.cfg.risk_rounds:  # the deployed model: best's Q-network, the last round's head
+            from dqjl_marl.train.risk_rounds import run_rounds
+
+            self.rounds = run_rounds(self)
+            self.model.load_state_dict(ckpt.load(self.ckpt_dir / "best.pt",
+                                                 self.CHECKPOINT_FORMAT)["model"])
         self.q_values = self.model
         return super().finish()
+
+    def _summary_extra(self) -> dict[str, Any]:
+        return {"risk_rounds": getattr(self, "rounds", [])} if self.cfg.risk_rounds else {}
 
 
 # Entry points ---------------------------------------------------------------------------------
@@ -436,8 +455,6 @@ def load_run_config(run_dir: Path) -> DQfDConfig:
 
 def load_model(run_dir: Path, checkpoint: str = "best"):
     """``(model, config, params)`` of a learning-recipe run's checkpoint (on the CPU)."""
-    from dqjl_marl.train import checkpoint as ckpt
-
     cfg = load_run_config(run_dir)
     params = cdqn.scenario_params(cfg.scenario, cfg.env_overrides)
     path = Path(run_dir) / "checkpoints" / f"{checkpoint}.pt"

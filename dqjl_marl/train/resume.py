@@ -13,9 +13,12 @@ from dqjl_marl.runs import read_run_config, with_legacy_defaults
 from dqjl_marl.runs import write_atomic as write_text_atomic
 from dqjl_marl.train import checkpoint as ckpt
 
-RESUME_OVERRIDABLE = ("episodes", "progress", "eval_episodes", "logger", "threads")
+RESUME_OVERRIDABLE = ("episodes", "progress", "eval_episodes", "logger", "threads",
+                      "risk_rounds")
 """Config keys a resumed run may change (``dqjl train --resume RUN episodes=4000``), as an
-override or by an edit of the run's ``config.yaml``; any other change is an error."""
+override or by an edit of the run's ``config.yaml``; any other change is an error
+(``risk_rounds``: the learning recipe's rounds after training, :mod:`~dqjl_marl.train.
+risk_rounds`)."""
 
 
 def resume_config(cfg, overrides: dict[str, Any] | None):

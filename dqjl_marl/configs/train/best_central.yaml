@@ -30,6 +30,9 @@ risk_head: false              # a learned risk head masks actions it predicts to
 risk_tau: 0.05                # risk_head: actions with predicted collision probability above this are masked (nobody never is)
 risk_verify: 0                # risk_head: this many rollouts of the student's greedy action (with and without the mask) where the teacher ran fewer (0: off)
 risk_observation: central     # risk_head: rows the risk head reads: central | reported (+ the reacted flag); the Q-network reads `observation`
+risk_rounds: 0                # risk_head: DAgger rounds of the risk head after training (dqjl_marl/train/risk_rounds.py): deploy best, label its states by teacher rollouts, refit a fresh head; 0: off
+risk_round_steps: 2500        # risk_rounds: batched steps (x num_envs scenarios) of each round's label collection
+risk_round_updates: 8000      # risk_rounds: Adam steps of each round's fresh head
 demo_transitions: 50000       # transitions of demonstrator episodes kept in replay for good (0: none)
 demo_ratio: 0.25              # share of each batch drawn from the demonstrations
 demo_loss: ce                 # demonstration loss: ce (masked cross-entropy of the Q-values) | margin (DQfD's large margin)
