@@ -153,7 +153,7 @@ def run_rounds(trainer) -> list[dict[str, Any]]:
         lab_path, head_path = folder / f"labels_{r}.pt", folder / f"head_{r}.pt"
         t0 = time.perf_counter()
         if lab_path.is_file():
-            lab = torch.load(lab_path, weights_only=False)
+            lab = torch.load(lab_path, weights_only=True)
         else:
             rng = np.random.default_rng([cfg.seed, stream, r])  # round r's scenarios
             teacher = PlannerTeacher(np.random.default_rng([cfg.seed, stream, r, 1]),
@@ -165,7 +165,7 @@ def run_rounds(trainer) -> list[dict[str, Any]]:
         torch.manual_seed(cfg.seed + 100 + r)
         head = make_model(cfg, p).risk  # a fresh initialisation
         if head_path.is_file():
-            saved = torch.load(head_path, weights_only=False)
+            saved = torch.load(head_path, weights_only=True)
             head.load_state_dict(saved["head"])
             val = saved["val_loss"]
         else:

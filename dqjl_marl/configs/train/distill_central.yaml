@@ -11,7 +11,9 @@
 # and evaluated at risk_tau 0.02, with the student's own greedy actions verified by 32 teacher
 # rollouts (risk_verify), three seeds collide in 0.4-0.8% of the full paper_grid under
 # realistic and beat safe_sequential's return, with the EMV 0.1-2.5% slower than siren
-# ("Session 10"); the evaluated policy is still the network alone.
+# ("Session 10"); the evaluated policy is still the network alone. risk_rounds=2 (DAgger rounds
+# of the risk head after training, ~12 min each) reaches 0.5-0.8% collisions at -0.4 to +1.0%
+# against siren ("Session 14", "Session 15"); `dqjl train --resume RUN risk_rounds=2` adds them.
 # `dqjl train --config distill_central [scenario=paper] [seed=1] [key=value ...]`. Every key is required.
 recipe: distill               # recipe name in tables and figures
 algorithm: dqfd               # the learning-recipe trainer (dqjl_marl/train/dqfd.py)
