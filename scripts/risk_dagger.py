@@ -45,17 +45,9 @@ from dqjl_marl.train import checkpoint as ckpt
 from dqjl_marl.train import dqfd
 from dqjl_marl.train.central_dqn import greedy_actions
 from dqjl_marl.train.risk_head import RiskLearner, RiskReplay
+from dqjl_marl.train.risk_rounds import label_actions  # the package's, also risk_inputs'
 from dqjl_marl.train.teachers import PlannerTeacher
 from dqjl_marl.train.updaters import masked_values
-
-
-def label_actions(q: torch.Tensor, mask: np.ndarray, taken: np.ndarray, top: int) -> np.ndarray:
-    """``(top + 1, B)``: the ``top`` best valid actions by ``q`` ``(B, A)`` and ``taken``."""
-    best = masked_values(q, torch.from_numpy(mask)).topk(top, dim=-1).indices.numpy().T
-    # a row with fewer than ``top`` valid actions repeats its best (topk picks masked ones)
-    valid = np.take_along_axis(mask, best.T, axis=1).T
-    best = np.where(valid, best, best[:1])
-    return np.concatenate([best, taken[None]])
 
 
 def advance(s, actions: np.ndarray, params, scen_rng) -> tuple:
