@@ -438,9 +438,8 @@ class DQfDTrainer(cdqn.CentralDQNTrainer):
         if self.cfg.risk_rounds:  # the deployed model: best's Q-network, the last round's head
             from dqjl_marl.train.risk_rounds import run_rounds
 
-            self.rounds = run_rounds(self)
-            self.model.load_state_dict(ckpt.load(self.ckpt_dir / "best.pt",
-                                                 self.CHECKPOINT_FORMAT)["model"])
+            self.rounds, deployed = run_rounds(self)
+            self.model.load_state_dict(deployed)
         self.q_values = self.model
         return super().finish()
 

@@ -126,9 +126,10 @@ def _save(path: Path, obj: Any) -> None:
     tmp.replace(path)
 
 
-def run_rounds(trainer) -> list[dict[str, Any]]:
+def run_rounds(trainer) -> tuple[list[dict[str, Any]], dict[str, torch.Tensor]]:
     """The stage on a finished :class:`~dqjl_marl.train.dqfd.DQfDTrainer` (its ``best``
-    checkpoint; see the module docstring). Returns ``rounds.json``'s records."""
+    checkpoint; see the module docstring). Returns ``rounds.json``'s records and the state
+    dict written into ``best`` (the deployed model)."""
     cfg, p = trainer.cfg, trainer.params
     fmt = trainer.CHECKPOINT_FORMAT
     best = trainer.ckpt_dir / "best.pt"
@@ -185,4 +186,4 @@ def run_rounds(trainer) -> list[dict[str, Any]]:
     data["model"] = model.state_dict()
     data["config"] = {**data["config"], "risk_rounds": cfg.risk_rounds}
     ckpt.save(best, data, fmt)
-    return records
+    return records, data["model"]
