@@ -55,14 +55,17 @@ from dqjl_marl.policies.rules import Policy, Siren
 from dqjl_marl.policies.safe_sequential import safe_instructions
 
 BELIEFS = ("speed", "reported")
-CANDIDATES = ("none", "safe", "next", "siren", "next_block")  # default: all but siren
+CANDIDATES = ("none", "safe", "next", "siren", "next_block", "next1")
+# default: none, safe, next, next_block
 """Candidate instruction sets per step:
 
 - ``none``: nobody;
 - ``safe``: what ``safe_sequential`` would do now;
 - ``next``: the rearmost lane-0 vehicle that has not been instructed (pipelining pull-overs);
 - ``siren``: the siren rule's instructions;
-- ``next_block``: ``next`` plus every uninstructed lane-1 vehicle not entirely ahead of it.
+- ``next_block``: ``next`` plus every uninstructed lane-1 vehicle not entirely ahead of it;
+- ``next1``: the rearmost uninstructed connected lane-1 vehicle not entirely ahead of ``next``'s
+  vehicle (pipelining the lane-1 stops that ``safe`` makes one after the other).
 """
 
 
@@ -91,6 +94,18 @@ def _candidate(name: str, state: State, params: Params) -> np.ndarray:
             x_r = np.where(has, state.x[rows, r], -np.inf)[:, None]
             rear = state.x - state.length
             out |= free & (state.lane == 1) & (rear < x_r + params.safety_gap) & has[:, None]
+        return out
+    if name == "next1":
+        lane0 = free & state.connected & (state.lane == 0)
+        r = np.where(lane0, state.x, np.inf).argmin(axis=1)
+        has = lane0.any(axis=1)
+        x_r = np.where(has, state.x[rows, r], -np.inf)[:, None]
+        cand = free & state.connected & (state.lane == 1) & (state.x - state.length
+                                                             < x_r + params.safety_gap)
+        k = np.where(cand, state.x, np.inf).argmin(axis=1)
+        has = cand.any(axis=1)
+        out = np.zeros((B, K), dtype=bool)
+        out[rows[has], k[has]] = True
         return out
     raise ValueError(f"unknown planner candidate {name!r}; valid: {', '.join(CANDIDATES)}")
 

@@ -215,3 +215,31 @@ def test_planner_next_candidates_name_connected_vehicles_only(paper):
         assert not out[rows, rear].any()
     full = _candidate("next", state, paper)  # rho = 1: unchanged, the rearmost one
     assert full[rows, rear].all()
+
+
+def test_planner_next1_candidate_is_the_rearmost_free_blocking_lane1_vehicle(paper):
+    """``next1`` instructs one vehicle: the rearmost uninstructed connected lane-1 vehicle whose
+    rear is not entirely ahead of the rearmost uninstructed lane-0 vehicle (by the safety gap),
+    and nobody where there is none."""
+    from dqjl_marl.policies.planner import _candidate
+
+    state = core.sample(paper, core.keys_from_seeds(np.arange(30) + 7), n=12, v_b=5.0)
+    out = _candidate("next1", state, paper)
+    assert out.sum(axis=1).max() <= 1
+    free = state.real & ~state.departed & ~state.z & state.connected
+    for b in range(state.batch_size):
+        l0 = np.nonzero(free[b] & (state.lane[b] == 0))[0]
+        if not l0.size:
+            assert not out[b].any()
+            continue
+        x_r = state.x[b, l0].min()
+        block = np.nonzero(free[b] & (state.lane[b] == 1)
+                           & (state.x[b] - state.length[b] < x_r + paper.safety_gap))[0]
+        if not block.size:
+            assert not out[b].any()
+        else:
+            assert out[b, block[state.x[b, block].argmin()]]
+    # once that vehicle is instructed, the candidate moves on to the next one behind r
+    z = state.z | out
+    again = _candidate("next1", state.replace(z=z), paper)
+    assert not (again & out).any()
