@@ -52,12 +52,11 @@ from dqjl_marl.core.params import Params
 from dqjl_marl.core.rng import keys_from_generator
 from dqjl_marl.core.state import FIELDS, State
 from dqjl_marl.policies.rules import Policy, Siren
-from dqjl_marl.policies.safe_sequential import safe_instructions
+from dqjl_marl.policies.safe_sequential import _rearmost, safe_instructions
 
 BELIEFS = ("speed", "reported")
 CANDIDATES = ("none", "safe", "next", "siren", "next_block", "next1")
-# default: none, safe, next, next_block
-"""Candidate instruction sets per step:
+"""Candidate instruction sets per step (the planner's default: all but ``siren`` and ``next1``):
 
 - ``none``: nobody;
 - ``safe``: what ``safe_sequential`` would do now;
@@ -80,33 +79,24 @@ def _candidate(name: str, state: State, params: Params) -> np.ndarray:
         return safe_instructions(state, params)
     if name == "siren":
         return Siren()(state, params)
-    if name in ("next", "next_block"):
+    if name in ("next", "next_block", "next1"):
         # Only connected vehicles can be told (an instruction to another one is a no-op in the
         # core: the siren reaches it), so "the next one" is the rearmost connected one.
         free = free & state.connected
-        cand = free & (state.lane == 0)
-        score = np.where(cand, state.x, np.inf)
-        r = score.argmin(axis=1)
-        has = cand.any(axis=1)
+        r, has = _rearmost(free & (state.lane == 0), state.x)
         out = np.zeros((B, K), dtype=bool)
-        out[rows[has], r[has]] = True
-        if name == "next_block":
-            x_r = np.where(has, state.x[rows, r], -np.inf)[:, None]
-            rear = state.x - state.length
-            out |= free & (state.lane == 1) & (rear < x_r + params.safety_gap) & has[:, None]
-        return out
-    if name == "next1":
-        lane0 = free & state.connected & (state.lane == 0)
-        r = np.where(lane0, state.x, np.inf).argmin(axis=1)
-        has = lane0.any(axis=1)
+        if name == "next":
+            out[rows[has], r[has]] = True
+            return out
+        # the uninstructed lane-1 vehicles not entirely ahead of it (none where there is no r)
         x_r = np.where(has, state.x[rows, r], -np.inf)[:, None]
-        cand = free & state.connected & (state.lane == 1) & (state.x - state.length
-                                                             < x_r + params.safety_gap)
-        k = np.where(cand, state.x, np.inf).argmin(axis=1)
-        has = cand.any(axis=1)
-        out = np.zeros((B, K), dtype=bool)
-        out[rows[has], k[has]] = True
-        return out
+        block = free & (state.lane == 1) & (state.x - state.length < x_r + params.safety_gap)
+        if name == "next1":
+            k, has_k = _rearmost(block, state.x)
+            out[rows[has_k], k[has_k]] = True
+            return out
+        out[rows[has], r[has]] = True
+        return out | block
     raise ValueError(f"unknown planner candidate {name!r}; valid: {', '.join(CANDIDATES)}")
 
 
