@@ -13,7 +13,7 @@ def register(app: typer.Typer) -> None:
         policy: str = typer.Option(
             ..., "--policy", "-p",
             help="registry name with optional options (planner:n_samples=8,horizon=40), or a"
-            " trained run directory",
+            " trained run directory (its best checkpoint; RUN:checkpoint=last for its last)",
         ),
         suite: str = typer.Option("paper_grid", "--suite", "-s", help="suite name or YAML path"),
         out: str = typer.Option(None, "--out", "-o", help="output folder"),

@@ -64,14 +64,6 @@ from dqjl_marl.suites import Suite, load_suite
 
 
 # Policies from specs ------------------------------------------------------------------------
-def parse_policy_spec(spec: str) -> tuple[str, dict[str, Any]]:
-    """``"planner:n_samples=4"`` -> ``("planner", {"n_samples": 4})``; see
-    :func:`dqjl_marl.train.resolve.parse_policy_spec`."""
-    from dqjl_marl.train.resolve import parse_policy_spec as parse
-
-    return parse(spec)
-
-
 def build_policy(spec: str, shield: str | None = None):
     """The :class:`~dqjl_marl.policies.Policy` of ``spec`` (a registry name with options, or a
     trained run directory), shielded when ``shield`` is given: the package's one resolver,
@@ -82,14 +74,15 @@ def build_policy(spec: str, shield: str | None = None):
 
 
 def checkpoint_path(spec: str) -> Path | None:
-    """The checkpoint file a trained-run policy spec loads (``<run>/checkpoints/best.pt``), or
-    ``None`` for a registry policy."""
+    """The checkpoint file a trained-run policy spec loads (``<run>/checkpoints/best.pt``, or
+    ``last.pt`` for ``RUN:checkpoint=last``), or ``None`` for a registry policy."""
     from dqjl_marl.policies import REGISTRY
+    from dqjl_marl.train.resolve import run_spec
 
-    name, _ = parse_policy_spec(spec)
-    if spec in REGISTRY or not Path(name).is_dir():
+    run = None if spec in REGISTRY else run_spec(spec)
+    if run is None:
         return None
-    return Path(name) / "checkpoints" / "best.pt"
+    return Path(run[0]) / "checkpoints" / f"{run[1] or 'best'}.pt"
 
 
 def checkpoint_fingerprint(spec: str) -> str | None:
@@ -106,8 +99,16 @@ def checkpoint_fingerprint(spec: str) -> str | None:
 
 
 def policy_label(spec: str, shield: str | None = None) -> str:
-    name, _ = parse_policy_spec(spec)
-    label = Path(name).name if Path(name).is_dir() else spec
+    """The name a table shows: a run folder's own name (``name:checkpoint=last`` for its
+    ``last``), else the spec as given."""
+    from dqjl_marl.policies import REGISTRY
+    from dqjl_marl.train.resolve import run_spec
+
+    run = None if spec in REGISTRY else run_spec(spec)
+    if run is None:
+        label = spec
+    else:
+        label = Path(run[0]).name + (f":checkpoint={run[1]}" if run[1] else "")
     return f"{label}+shield({shield})" if shield else label
 
 

@@ -13,6 +13,7 @@ from typing import Any
 
 from dqjl_marl.config import ConfigError, parse_value
 from dqjl_marl.policies.rules import Policy
+from dqjl_marl.train.registry import CHECKPOINTS
 
 
 def parse_policy_spec(spec: str) -> tuple[str, dict[str, Any]]:
@@ -42,14 +43,41 @@ def _unknown(name: str) -> ConfigError:
                        "a trained run directory")
 
 
+def run_spec(spec: str) -> tuple[str, str | None] | None:
+    """``(folder, checkpoint)`` of a spec that names a trained run: ``RUN`` -> ``(RUN, None)``
+    (the caller's default, ``best``), ``RUN:checkpoint=last`` -> ``(RUN, "last")``; ``None``
+    when ``spec`` names no existing folder (a registry policy, or a typo).
+
+    Raises:
+        ConfigError: a run folder with an option other than ``checkpoint``, or a checkpoint
+            other than ``best`` / ``last``.
+    """
+    if Path(spec).is_dir():
+        return spec, None
+    name, kwargs = parse_policy_spec(spec)
+    if not Path(name).is_dir():
+        return None
+    extra = sorted(set(kwargs) - {"checkpoint"})
+    if extra:
+        raise ConfigError(f"policy option {extra[0]!r} in {spec!r}: a trained run folder takes "
+                          f"only checkpoint={'|'.join(CHECKPOINTS)}")
+    checkpoint = kwargs.get("checkpoint")
+    if checkpoint is not None and str(checkpoint) not in CHECKPOINTS:
+        raise ConfigError(f"checkpoint {checkpoint!r} in {spec!r} is invalid; valid: "
+                          f"{', '.join(CHECKPOINTS)}")
+    return name, None if checkpoint is None else str(checkpoint)
+
+
 def check_policy_spec(spec: str) -> None:
     """Raise :func:`resolve_policy`'s error for a ``spec`` that is neither a registry name nor
-    a folder, loading nothing (for callers that resolve it later, e.g. in worker processes,
-    so that a typo stops them before they write anything)."""
+    a folder (or a folder with bad options), loading nothing (for callers that resolve it
+    later, e.g. in worker processes, so that a typo stops them before they write anything)."""
     from dqjl_marl.policies import REGISTRY
 
-    name = str(spec) if str(spec) in REGISTRY else parse_policy_spec(str(spec))[0]
-    if name not in REGISTRY and not Path(name).is_dir():
+    if str(spec) in REGISTRY or run_spec(str(spec)) is not None:
+        return
+    name = parse_policy_spec(str(spec))[0]
+    if name not in REGISTRY:
         raise _unknown(name)
 
 
@@ -59,7 +87,8 @@ def resolve_policy(spec: str | Path | Policy, shield: str | None = None,
 
     ``spec``: a :class:`~dqjl_marl.policies.Policy` (returned as is), a registry name with
     optional ``:key=value,...`` options (``planner:n_samples=8``), or a folder written by
-    ``dqjl train`` (:func:`load_policy`, checkpoint ``checkpoint``). Wrapped in a shield
+    ``dqjl train`` (:func:`load_policy`, checkpoint ``checkpoint``, or the one the spec names:
+    ``RUN:checkpoint=last``). Wrapped in a shield
     (``rule``, ``rollout:0.05``) when ``shield`` is given. ``dqjl simulate``, ``dqjl evaluate``
     and the SUMO study resolve their ``--policy`` here; the SUMO systems are handed the result.
 
@@ -72,24 +101,25 @@ def resolve_policy(spec: str | Path | Policy, shield: str | None = None,
         policy = spec
     elif str(spec) in REGISTRY:  # a registry name wins over a folder of the same name
         policy = make_policy(str(spec))
+    elif (run := run_spec(str(spec))) is not None:
+        name, chosen = run
+        checkpoint = chosen or checkpoint
+        try:
+            from dqjl_marl.train.policy import load_policy  # torch, when a run is loaded
+        except ImportError as exc:
+            raise ConfigError(
+                f"policy {name!r} is a folder, but loading trained-run policies needs the "
+                f"training module dqjl_marl.train.policy, which cannot be imported ({exc})"
+            ) from None
+        policy = load_policy(name) if checkpoint == "best" else load_policy(name, checkpoint)
     else:
         name, kwargs = parse_policy_spec(str(spec))
-        if Path(name).is_dir():
-            try:
-                from dqjl_marl.train.policy import load_policy  # torch, when a run is loaded
-            except ImportError as exc:
-                raise ConfigError(
-                    f"policy {name!r} is a folder, but loading trained-run policies needs the "
-                    f"training module dqjl_marl.train.policy, which cannot be imported ({exc})"
-                ) from None
-            policy = load_policy(name) if checkpoint == "best" else load_policy(name, checkpoint)
-        else:
-            if name not in REGISTRY:
-                raise _unknown(name)
-            try:
-                policy = make_policy(name, **kwargs)
-            except TypeError as exc:
-                raise ConfigError(f"bad options for policy {name!r} in {spec!r}: {exc}") from None
+        if name not in REGISTRY:
+            raise _unknown(name)
+        try:
+            policy = make_policy(name, **kwargs)
+        except TypeError as exc:
+            raise ConfigError(f"bad options for policy {name!r} in {spec!r}: {exc}") from None
     if shield:
         policy = make_shield(policy, shield)
     return policy

@@ -80,3 +80,38 @@ def test_variants_command_skips_finished_runs(tmp_path):
                                    str(out)])
     assert res.exit_code == 0, res.output
     assert "DQN" in (out / "table.md").read_text()
+
+
+def test_a_policy_spec_picks_the_runs_last_checkpoint(smoke_run, tmp_path):
+    """``RUN:checkpoint=last`` resolves, fingerprints and labels the run's ``last.pt``: with
+    ``best.pt`` broken, the plain folder fails and the spec with ``last`` evaluates."""
+    import hashlib
+    import shutil
+
+    from dqjl_marl.config import ConfigError
+    from dqjl_marl.experiments.evaluate import checkpoint_path, policy_label
+    from dqjl_marl.train.resolve import check_policy_spec, resolve_policy
+
+    run = tmp_path / "run"
+    shutil.copytree(smoke_run, run)
+    (run / "checkpoints" / "best.pt").write_bytes(b"\x00garbage" * 100)
+    spec = f"{run}:checkpoint=last"
+    check_policy_spec(spec)
+    assert checkpoint_path(spec) == run / "checkpoints" / "last.pt"
+    assert checkpoint_path(str(run)) == run / "checkpoints" / "best.pt"
+    assert policy_label(spec) == "run:checkpoint=last" and policy_label(str(run)) == "run"
+    assert isinstance(resolve_policy(spec), Policy)
+    res = CliRunner().invoke(app, ["evaluate", "-p", spec, "-s", "smoke_grid", "-w", "1",
+                                   "--no-progress", "-o", str(tmp_path / "ev")])
+    assert res.exit_code == 0, res.output
+    meta = json.loads((tmp_path / "ev" / "summary.json").read_text())["meta"]
+    assert meta["policy"] == "run:checkpoint=last"
+    last = (run / "checkpoints" / "last.pt").read_bytes()
+    assert meta["policy_checkpoint_sha256"] == hashlib.sha256(last).hexdigest()
+    res = CliRunner().invoke(app, ["evaluate", "-p", str(run), "-s", "smoke_grid", "-w", "1",
+                                   "--no-progress", "-o", str(tmp_path / "ev_best")])
+    assert res.exit_code != 0 and "best.pt" in res.output
+    with pytest.raises(ConfigError, match=r"'worst'.*valid: best, last"):
+        check_policy_spec(f"{run}:checkpoint=worst")
+    with pytest.raises(ConfigError, match=r"'n_samples'.*only checkpoint=best\|last"):
+        resolve_policy(f"{run}:n_samples=4")
