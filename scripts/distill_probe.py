@@ -290,17 +290,21 @@ def train(observation: str, steps: int, files: list[str]) -> None:
     score(model, f"observation {observation}", "paper_grid", 14)
 
 
-def fit(model, obs, label, mask, val, tr, steps: int, batch: int, every: int) -> None:
-    """Masked cross-entropy on the labels ``tr`` (Adam lr 1e-3, cosine decay, grad norm 10);
-    the accuracy on the held-out labels ``val`` every ``every`` steps and at the end."""
+def fit(model, obs, label, mask, val, tr, steps: int, batch: int, every: int,
+        weight: float = 1.0) -> None:
+    """Masked cross-entropy on the labels ``tr`` (Adam lr 1e-3, cosine decay, grad norm 10),
+    the labels that instruct somebody weighted ``weight`` (nobody's: 1); the accuracy on the
+    held-out labels ``val`` every ``every`` steps and at the end."""
     opt = torch.optim.Adam(model.parameters(), lr=1e-3)
     sched = torch.optim.lr_scheduler.CosineAnnealingLR(opt, steps)
     g = torch.Generator().manual_seed(0)
     nobody = model.n_actions - 1
+    cls = torch.full((model.n_actions,), float(weight))
+    cls[nobody] = 1.0
     for it in range(steps):
         idx = tr[torch.randint(len(tr), (batch,), generator=g)]
         loss = torch.nn.functional.cross_entropy(masked_values(model(obs[idx]), mask[idx]),
-                                                 label[idx])
+                                                 label[idx], weight=cls)
         opt.zero_grad()
         loss.backward()
         torch.nn.utils.clip_grad_norm_(model.parameters(), 10.0)
@@ -457,10 +461,11 @@ def fitcheck(run: str) -> None:
         pred = greedy(model, obs, mask, idx)
         wrong, nobody = wrong_pullovers(model, obs, label, mask, idx, pred)
         nxt, has = rearmost_lane0(obs, mask)
-        missed = int(((label == nxt) & has & (pred != label)).sum())
+        is_next = (label == nxt) & has
+        missed = int((is_next & (pred != label)).sum())
         print(f"{key}: {len(label)} states, accuracy {(pred == label).float().mean():.4f}; "
               f"'next' pulled over in {wrong} of the {nobody} labelled nobody; the teacher's "
-              f"'next' missed in {missed}", flush=True)
+              f"'next' missed in {missed} of {int(is_next.sum())}", flush=True)
 
 
 class _NobodyBias(torch.nn.Module):

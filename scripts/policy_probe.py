@@ -8,16 +8,18 @@ as ``dqjl evaluate``'s "vs siren").
     python scripts/policy_probe.py realistic 14 runs/ft/r_s0_a:last
     python scripts/policy_probe.py realistic heldout:500 RUN RUN@tau=0.2 RUN@q
 
-The scenarios: every ``k``-th ``paper_grid`` one (an integer), or ``SUITE:N``, the first ``N`` of
-a suite. A spec is anything ``dqjl evaluate -p`` takes (a registry name with options, or a run
-folder; ``RUN:last`` picks the run's ``last`` checkpoint); for a run with a risk head
-(``risk_head: true``), ``@tau=X`` evaluates its network with the risk threshold ``X`` and ``@q``
-its Q-network without the risk head (the ablation on the same weights). ``ens:RUN+RUN+...``
-(risk-head runs) is their ensemble: the mean of the Q-values, masked where the mean predicted
-collision probability exceeds ``tau`` (the first run's, or ``@tau=X``); a probe of whether the
-heads' seed-to-seed noise sets the collision / EMV frontier, not a shipped policy; ``ensq:``
-averages the Q-values only (masked by the first run's risk head), ``ensr:`` the risks only
-(the first run's Q-values), to tell which half of the ensemble moves the frontier.
+The scenarios: every ``k``-th ``paper_grid`` one (an integer), or ``SUITE:N``, the first ``N``
+of a suite. A spec is anything ``dqjl evaluate -p`` takes (a registry name with options, or a
+run folder; ``RUN:last`` picks the run's ``last`` checkpoint); for a run with a risk head
+(``risk_head: true``), ``@tau=X`` evaluates its network with the risk threshold ``X`` and
+``@q`` its Q-network without the risk head (the ablation on the same weights), ``@bias=X`` its
+Q-network with ``X`` taken off the nobody action's value (the mask, if any, still applies).
+``ens:RUN+RUN+...`` (risk-head runs) is their ensemble: the mean of the Q-values, masked where
+the mean predicted collision probability exceeds ``tau`` (the first run's, or ``@tau=X``); a
+probe of whether the heads' seed-to-seed noise sets the collision / EMV frontier, not a shipped
+policy; ``ensq:`` averages the Q-values only (masked by the first run's risk head), ``ensr:``
+the risks only (the first run's Q-values), to tell which half of the ensemble moves the
+frontier.
 """
 
 from __future__ import annotations
@@ -32,7 +34,6 @@ import torch
 from dqjl_marl import core
 from dqjl_marl.policies import rollout
 from dqjl_marl.suites import load_suite
-from dqjl_marl.train.policy import load_policy
 from dqjl_marl.train.resolve import resolve_policy
 
 
@@ -81,7 +82,7 @@ def ensemble(runs: list[str], part: str = "both"):
 def _load(spec: str):
     """A registry policy or a run folder's ``best`` (``RUN:last``: its ``last``)."""
     if spec.endswith(":last") and Path(spec[:-5]).is_dir():
-        return load_policy(Path(spec[:-5]), "last")
+        return resolve_policy(spec[:-5] + ":checkpoint=last")
     return resolve_policy(spec)
 
 
@@ -102,8 +103,15 @@ def policy(spec: str):
         return QPolicy(pol.model.q, name=pol.name + "@q")
     if variant.startswith("tau="):
         pol.model.tau = float(variant[4:])
+    elif variant.startswith("bias="):
+        from distill_probe import _NobodyBias  # adds its delta to nobody's value
+
+        if hasattr(pol.model, "q"):
+            pol.model.q = _NobodyBias(pol.model.q, -float(variant[5:]))
+        else:
+            pol = QPolicy(_NobodyBias(pol.model, -float(variant[5:])), name=pol.name)
     elif variant:
-        raise SystemExit(f"spec suffix @{variant} is invalid; valid: @q, @tau=X")
+        raise SystemExit(f"spec suffix @{variant} is invalid; valid: @q, @tau=X, @bias=X")
     return pol
 
 
