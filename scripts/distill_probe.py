@@ -421,8 +421,9 @@ def make_probe_net(net: str, p, embed: int, pair: int):
     return nets[net](p, embed, pair)
 
 
-def refit(steps: int, net: str, embed: int, pair: int, runs: list[str]) -> None:
-    torch.set_num_threads(1)
+def stored_labels(runs: list[str]) -> tuple[torch.Tensor, torch.Tensor]:
+    """``(obs, label)``: every state stored in the runs' ``last`` checkpoints (their replay and
+    demonstrations, padding rows included) and its teacher label."""
     obs_l, lab_l = [], []
     for r in runs:
         data = torch.load(Path(r) / "checkpoints" / "last.pt", weights_only=False)
@@ -431,7 +432,12 @@ def refit(steps: int, net: str, embed: int, pair: int, runs: list[str]) -> None:
             n = int(buf["filled"])
             obs_l.append(buf["obs"][:n].reshape(-1, *buf["obs"].shape[2:]))
             lab_l.append(buf["expert"][:n].reshape(-1))
-    obs, label = torch.cat(obs_l), torch.cat(lab_l)
+    return torch.cat(obs_l), torch.cat(lab_l)
+
+
+def refit(steps: int, net: str, embed: int, pair: int, runs: list[str]) -> None:
+    torch.set_num_threads(1)
+    obs, label = stored_labels(runs)
     mask = _valid_mask(obs)
     p = core.load_preset("realistic")
     print(f"{len(obs)} labels, {int((label != p.K).sum())} of them instruct", flush=True)

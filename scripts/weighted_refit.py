@@ -27,7 +27,15 @@ from pathlib import Path
 import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from distill_probe import _valid_mask, fit, greedy, make_probe_net, rearmost_lane0, split
+from distill_probe import (
+    _valid_mask,
+    fit,
+    greedy,
+    make_probe_net,
+    rearmost_lane0,
+    split,
+    stored_labels,
+)
 from policy_probe import report, scenarios
 
 from dqjl_marl import core
@@ -40,14 +48,7 @@ from dqjl_marl.train.risk_head import Columns, RiskMaskedQ
 
 def main(steps: int, weight: float, run: str, out: str | None = None) -> None:
     torch.set_num_threads(1)
-    data = torch.load(Path(run) / "checkpoints" / "last.pt", weights_only=False)
-    obs_l, lab_l = [], []
-    for key in ("buffer", "demos"):
-        buf = data[key]
-        n = int(buf["filled"])
-        obs_l.append(buf["obs"][:n].reshape(-1, *buf["obs"].shape[2:]))
-        lab_l.append(buf["expert"][:n].reshape(-1))
-    obs, label = torch.cat(obs_l), torch.cat(lab_l)
+    obs, label = stored_labels([run])
     live = obs.abs().sum((-1, -2)) > 0
     best = dqfd.load_model(Path(run), "best")[0]
     width = best.q.width if isinstance(best.q, Columns) else obs.shape[-1]

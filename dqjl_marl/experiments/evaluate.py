@@ -76,10 +76,9 @@ def build_policy(spec: str, shield: str | None = None):
 def checkpoint_path(spec: str) -> Path | None:
     """The checkpoint file a trained-run policy spec loads (``<run>/checkpoints/best.pt``, or
     ``last.pt`` for ``RUN:checkpoint=last``), or ``None`` for a registry policy."""
-    from dqjl_marl.policies import REGISTRY
     from dqjl_marl.train.resolve import run_spec
 
-    run = None if spec in REGISTRY else run_spec(spec)
+    run = run_spec(spec)
     if run is None:
         return None
     return Path(run[0]) / "checkpoints" / f"{run[1] or 'best'}.pt"
@@ -101,10 +100,9 @@ def checkpoint_fingerprint(spec: str) -> str | None:
 def policy_label(spec: str, shield: str | None = None) -> str:
     """The name a table shows: a run folder's own name (``name:checkpoint=last`` for its
     ``last``), else the spec as given."""
-    from dqjl_marl.policies import REGISTRY
     from dqjl_marl.train.resolve import run_spec
 
-    run = None if spec in REGISTRY else run_spec(spec)
+    run = run_spec(spec)
     if run is None:
         label = spec
     else:

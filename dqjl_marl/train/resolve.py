@@ -46,16 +46,21 @@ def _unknown(name: str) -> ConfigError:
 def run_spec(spec: str) -> tuple[str, str | None] | None:
     """``(folder, checkpoint)`` of a spec that names a trained run: ``RUN`` -> ``(RUN, None)``
     (the caller's default, ``best``), ``RUN:checkpoint=last`` -> ``(RUN, "last")``; ``None``
-    when ``spec`` names no existing folder (a registry policy, or a typo).
+    when ``spec`` names a registry policy (which wins over a folder of the same name) or no
+    existing folder (a typo).
 
     Raises:
         ConfigError: a run folder with an option other than ``checkpoint``, or a checkpoint
             other than ``best`` / ``last``.
     """
+    from dqjl_marl.policies import REGISTRY
+
+    if spec in REGISTRY:  # a registry name wins over a folder of the same name
+        return None
     if Path(spec).is_dir():
         return spec, None
     name, kwargs = parse_policy_spec(spec)
-    if not Path(name).is_dir():
+    if name in REGISTRY or not Path(name).is_dir():
         return None
     extra = sorted(set(kwargs) - {"checkpoint"})
     if extra:

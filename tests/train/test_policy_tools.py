@@ -115,3 +115,14 @@ def test_a_policy_spec_picks_the_runs_last_checkpoint(smoke_run, tmp_path):
         check_policy_spec(f"{run}:checkpoint=worst")
     with pytest.raises(ConfigError, match=r"'n_samples'.*only checkpoint=best\|last"):
         resolve_policy(f"{run}:n_samples=4")
+
+
+def test_a_registry_name_with_options_wins_over_a_folder_of_that_name(tmp_path, monkeypatch):
+    from dqjl_marl.policies.planner import Planner
+    from dqjl_marl.train.resolve import resolve_policy, run_spec
+
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "planner").mkdir()
+    assert run_spec("planner") is None and run_spec("planner:n_samples=2") is None
+    pol = resolve_policy("planner:n_samples=2")
+    assert isinstance(pol, Planner) and pol.n_samples == 2
