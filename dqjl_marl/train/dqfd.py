@@ -158,6 +158,8 @@ class DQfDConfig:
     risk_rounds: int
     risk_round_steps: int
     risk_round_updates: int
+    q_refit_steps: int
+    q_refit_batch: int
     demo_transitions: int
     demo_ratio: float
     demo_loss: Literal["margin", "ce"]
@@ -186,7 +188,8 @@ class DQfDConfig:
     LEGACY_DEFAULTS: ClassVar[dict[str, Any]] = {
         "observation": "central", "teacher": {}, "risk_head": False, "risk_tau": 0.05,
         "risk_verify": 0, "risk_observation": lambda run: run.get("observation", "central"),
-        "risk_rounds": 0, "risk_round_steps": 2500, "risk_round_updates": 8000}
+        "risk_rounds": 0, "risk_round_steps": 2500, "risk_round_updates": 8000,
+        "q_refit_steps": 0, "q_refit_batch": 256}
     """Keys added after the first runs, with the value those runs trained with (a callable: of
     the run's mapping), so a run folder written before them loads, evaluates and resumes as
     trained."""
@@ -214,6 +217,11 @@ class DQfDConfig:
              "rounds' labels are risk_verify rollouts)")
         need(self.risk_round_steps >= 1, "risk_round_steps", ">= 1 batched steps")
         need(self.risk_round_updates >= 1, "risk_round_updates", ">= 1 updates")
+        need(self.q_refit_steps == 0 or (self.q_refit_steps >= 1
+                                         and self.demo_policy != "none"),
+             "q_refit_steps", "0, or >= 1 steps with a demo_policy (its labels are the "
+             "demonstrator's actions)")
+        need(self.q_refit_batch >= 1, "q_refit_batch", ">= 1 rows")
 
 
 def is_dqfd_mapping(data: Any) -> bool:
@@ -435,16 +443,20 @@ class DQfDTrainer(cdqn.CentralDQNTrainer):
 
     def finish(self) -> dict[str, Any]:
         self.model.cpu()
-        if self.cfg.risk_rounds:  # the deployed model: best's Q-network, the last round's head
+        if self.cfg.risk_rounds or self.cfg.q_refit_steps:
+            # the deployed model: best's (or its refit) Q-network, the last round's head
             from dqjl_marl.train.risk_rounds import run_rounds
 
-            self.rounds, deployed = run_rounds(self)
+            self.rounds, self.refit, deployed = run_rounds(self)
             self.model.load_state_dict(deployed)
         self.q_values = self.model
         return super().finish()
 
     def _summary_extra(self) -> dict[str, Any]:
-        return {"risk_rounds": getattr(self, "rounds", [])} if self.cfg.risk_rounds else {}
+        out = {"risk_rounds": getattr(self, "rounds", [])} if self.cfg.risk_rounds else {}
+        if self.cfg.q_refit_steps:
+            out["q_refit"] = getattr(self, "refit", None)
+        return out
 
 
 # Entry points ---------------------------------------------------------------------------------

@@ -11,12 +11,16 @@ of the action taken and of the two best valid actions by Q-value: :meth:`~dqjl_m
 teachers.PlannerTeacher.verify`), and fits a fresh head of the same shape on the union of all
 rounds' labels (``risk_round_updates`` Adam steps of the recipe's ``lr``, ``batch_size`` and
 ``grad_clip``). Round 1 deploys the online head; round ``r`` the head of round ``r - 1``; the
-last round's head replaces ``best``'s (the Q-network is kept bit for bit). The research
-behind it: docs/results_learning.md, research log, "Session 14" (scripts/risk_inputs.py, the
-probe this stage was built from) and "Session 15".
+last round's head replaces ``best``'s (the Q-network is kept bit for bit, or, with
+``q_refit_steps``, replaced before round 1 by its refit on the run's teacher labels:
+:mod:`dqjl_marl.train.q_refit`, which also runs with ``risk_rounds: 0``). The research behind
+it: docs/results_learning.md, research log, "Session 14" (scripts/risk_inputs.py, the probe
+this stage was built from), "Session 15" and, for the refit, "Session 17" and "Session 18".
 
-Files, in ``RUN/risk_rounds/best_<env steps of best>/``: ``online.pt`` (the ``best``
-checkpoint as training left it), ``labels_<r>.pt`` (round ``r``'s label rows), ``head_<r>.pt``
+Files, in ``RUN/risk_rounds/best_<env steps of best>/`` (``..._refit<steps>b<batch>/`` with
+the refit, beside ``q_refit.pt``): ``online.pt`` (the ``best``
+checkpoint as training left it, also where it was copied from an earlier stage's folder of the
+same ``best``), ``labels_<r>.pt`` (round ``r``'s label rows), ``head_<r>.pt``
 (the head fit after it) and ``rounds.json`` (per round: label rows, episodes and collisions
 of the deployed policy, the share of its greedy actions the deploying head vetoed, the new
 fit's held-out loss). Each is written through a temporary file and a
@@ -39,6 +43,7 @@ from dqjl_marl import core
 from dqjl_marl.core.observation import action_mask
 from dqjl_marl.runs import write_atomic
 from dqjl_marl.train import checkpoint as ckpt
+from dqjl_marl.train import q_refit
 from dqjl_marl.train.central_dqn import greedy_actions
 from dqjl_marl.train.dqfd_learner import make_model
 from dqjl_marl.train.risk_head import RiskLearner, risk_loss
@@ -126,25 +131,32 @@ def _save(path: Path, obj: Any) -> None:
     tmp.replace(path)
 
 
-def run_rounds(trainer) -> tuple[list[dict[str, Any]], dict[str, torch.Tensor]]:
-    """The stage on a finished :class:`~dqjl_marl.train.dqfd.DQfDTrainer` (its ``best``
-    checkpoint; see the module docstring). Returns ``rounds.json``'s records and the state
-    dict written into ``best`` (the deployed model)."""
+def run_rounds(trainer) -> tuple[list[dict[str, Any]], dict[str, Any] | None,
+                                 dict[str, torch.Tensor]]:
+    """The stages after training on a finished :class:`~dqjl_marl.train.dqfd.DQfDTrainer`
+    (its ``best`` checkpoint; see the module docstring): the Q-network's refit
+    (``q_refit_steps``, :mod:`dqjl_marl.train.q_refit`), then the rounds. Returns
+    ``rounds.json``'s records, the refit's record (``None`` without it) and the state dict
+    written into ``best`` (the deployed model)."""
     cfg, p = trainer.cfg, trainer.params
     fmt = trainer.CHECKPOINT_FORMAT
     best = trainer.ckpt_dir / "best.pt"
     data = ckpt.load(best, fmt)
     # the files of one best checkpoint (a resumed run that trains on may save a new best)
-    folder = trainer.run_dir / "risk_rounds" / f"best_{int(data['counters']['env_steps'])}"
+    # and one refit of its Q-network (q_refit_steps; none: the folder of the first runs)
+    stem = f"best_{int(data['counters']['env_steps'])}"
+    folder = trainer.run_dir / "risk_rounds" / (stem + q_refit.folder_suffix(cfg))
     online = folder / "online.pt"
-    if online.is_file():
-        data = ckpt.load(online, fmt)  # the stage ran on this best before: its online head
-    else:
+    if not online.is_file():  # the stages ran on this best before: training's own is kept
+        earlier = sorted((trainer.run_dir / "risk_rounds").glob(f"{stem}*/online.pt"))
+        earlier = [f for f in earlier if f.parent.name.partition("_refit")[0] == stem]
         folder.mkdir(parents=True, exist_ok=True)
-        ckpt.copy(best, online)
+        ckpt.copy(earlier[0] if earlier else best, online)
+    data = ckpt.load(online, fmt)
     model = make_model(cfg, p)
     model.load_state_dict(data["model"])
     model.eval()
+    refit = q_refit.apply(trainer, model, folder) if cfg.q_refit_steps else None
     log_path = folder / "rounds.json"
     records = json.loads(log_path.read_text()) if log_path.is_file() else []
     records = [rec for rec in records if rec["round"] <= cfg.risk_rounds]
@@ -184,6 +196,7 @@ def run_rounds(trainer) -> tuple[list[dict[str, Any]], dict[str, torch.Tensor]]:
             write_atomic(log_path, json.dumps(records, indent=1))
     data = dict(data)
     data["model"] = model.state_dict()
-    data["config"] = {**data["config"], "risk_rounds": cfg.risk_rounds}
+    data["config"] = {**data["config"], "risk_rounds": cfg.risk_rounds,
+                      "q_refit_steps": cfg.q_refit_steps, "q_refit_batch": cfg.q_refit_batch}
     ckpt.save(best, data, fmt)
-    return records, data["model"]
+    return records, refit, data["model"]

@@ -19,9 +19,10 @@ import numpy as np
 #: (``agent_demos``: number 2, the number that trainer drew them with before it had a stream
 #: name; it has no ``episode`` stream), PQN's minibatch order (``minibatch``) and the
 #: centralized recipe's planner demonstrator (``teacher``) and its risk head's DAgger rounds
-#: after training (``risk_rounds``: round ``r`` draws ``[seed, 6, r]`` and ``[seed, 6, r, 1]``).
+#: after training (``risk_rounds``: round ``r`` draws ``[seed, 6, r]`` and ``[seed, 6, r, 1]``)
+#: and the Q-network's refit before them (``q_refit``: its initialisation, split and batches).
 STREAMS = {"reset": 0, "explore": 1, "episode": 2, "demos": 3, "agent_demos": 2,
-           "minibatch": 4, "teacher": 5, "risk_rounds": 6}
+           "minibatch": 4, "teacher": 5, "risk_rounds": 6, "q_refit": 7}
 
 
 @dataclass(frozen=True)

@@ -33,6 +33,8 @@ risk_observation: central     # risk_head: rows the risk head reads: central | r
 risk_rounds: 0                # risk_head: DAgger rounds of the risk head after training (dqjl_marl/train/risk_rounds.py): deploy best, label its states by teacher rollouts, refit a fresh head; 0: off
 risk_round_steps: 2500        # risk_rounds: batched steps (x num_envs scenarios) of each round's label collection
 risk_round_updates: 8000      # risk_rounds: Adam steps of each round's fresh head
+q_refit_steps: 0              # after training: refit a fresh Q-network to convergence on the run's stored teacher labels, this many Adam steps (dqjl_marl/train/q_refit.py), before any risk_rounds; 0: off
+q_refit_batch: 256            # q_refit_steps: rows per step
 demo_transitions: 50000       # transitions of demonstrator episodes kept in replay for good (0: none)
 demo_ratio: 0.25              # share of each batch drawn from the demonstrations
 demo_loss: ce                 # demonstration loss: ce (masked cross-entropy of the Q-values) | margin (DQfD's large margin)

@@ -14,6 +14,10 @@
 # ("Session 10"); the evaluated policy is still the network alone. risk_rounds=2 (DAgger rounds
 # of the risk head after training, ~12 min each) reaches 0.5-0.8% collisions at -0.4 to +1.0%
 # against siren ("Session 14", "Session 15"); `dqjl train --resume RUN risk_rounds=2` adds them.
+# q_refit_steps=8000 (refit the Q-network to convergence on the run's stored teacher labels,
+# ~13 min, before the rounds) with risk_rounds=3 meets the realistic bar on three seeds: 0.2-0.9%
+# collisions, EMV 1.0-1.6% faster than siren on the full grid (a 4th round puts one seed back
+# at 1.7%: "Session 18"); `dqjl train --resume RUN q_refit_steps=8000 risk_rounds=3` adds both.
 # `dqjl train --config distill_central [scenario=paper] [seed=1] [key=value ...]`. Every key is required.
 recipe: distill               # recipe name in tables and figures
 algorithm: dqfd               # the learning-recipe trainer (dqjl_marl/train/dqfd.py)
@@ -46,6 +50,8 @@ risk_observation: central     # risk_head: rows the risk head reads: central | r
 risk_rounds: 0                # risk_head: DAgger rounds of the risk head after training (dqjl_marl/train/risk_rounds.py): deploy best, label its states by teacher rollouts, refit a fresh head; 0: off
 risk_round_steps: 2500        # risk_rounds: batched steps (x num_envs scenarios) of each round's label collection
 risk_round_updates: 8000      # risk_rounds: Adam steps of each round's fresh head
+q_refit_steps: 0              # after training: refit a fresh Q-network to convergence on the run's stored teacher labels, this many Adam steps (dqjl_marl/train/q_refit.py), before any risk_rounds; 0: off
+q_refit_batch: 256            # q_refit_steps: rows per step
 demo_transitions: 20000       # transitions of demonstrator episodes kept in replay for good (0: none)
 demo_ratio: 0.25              # share of each batch drawn from the demonstrations
 demo_loss: ce                 # demonstration loss: ce (masked cross-entropy of the Q-values) | margin (DQfD's large margin)
