@@ -74,6 +74,7 @@ from dqjl_marl.policies import rollout
 from dqjl_marl.suites import load_suite
 from dqjl_marl.train import dqfd
 from dqjl_marl.train.dqfd_learner import _valid_mask
+from dqjl_marl.train.q_refit import rearmost_lane0
 from dqjl_marl.train.qpolicy import QPolicy
 from dqjl_marl.train.resolve import resolve_policy
 from dqjl_marl.train.set_networks import GAP_SCALE, RelationQNetwork, _block
@@ -384,15 +385,6 @@ def greedy(model, obs, mask, idx) -> torch.Tensor:
     with torch.no_grad():
         return torch.cat([masked_values(model(obs[c]), mask[c]).argmax(1)
                           for c in idx.split(4096)])
-
-
-def rearmost_lane0(obs, mask) -> tuple[torch.Tensor, torch.Tensor]:
-    """The slot of the rearmost instructable lane-0 vehicle of each observation (the
-    planner's ``next``) and whether there is one."""
-    K = mask.shape[-1] - 1
-    cand = mask[:, :K] & (obs[..., 1] == 0)
-    nxt = torch.where(cand, obs[..., 0], torch.full_like(obs[..., 0], torch.inf)).argmin(1)
-    return nxt, cand.any(1)
 
 
 def wrong_pullovers(model, obs, label, mask, idx, pred=None) -> tuple[int, int]:
