@@ -9,7 +9,8 @@ This stage fits a fresh Q-network of the recipe's shape to convergence on every 
 state the run stored (its replay and its demonstrations: each state's teacher action), with
 the masked cross-entropy of the recipe's ``demo_loss: ce``: ``q_refit_steps`` Adam steps of
 ``q_refit_batch`` uniform rows, the recipe's ``lr`` decayed to 0 on a cosine and its
-``grad_clip``; 5% of the states are held out for the logged accuracy. The refit network
+``grad_clip``; 5% of the states are held out for the logged accuracy (a state whose label its
+validity mask forbids is dropped and counted). The refit network
 replaces ``best``'s Q-network; the risk head stays as training left it, and the ``risk_rounds``
 that follow deploy the refit network (:mod:`dqjl_marl.train.risk_rounds`). The evaluated
 policy is still the network alone (masked by its learned head).
@@ -96,9 +97,11 @@ def refit(cfg: Any, params, obs: torch.Tensor, label: torch.Tensor,
     g = torch.Generator().manual_seed(int(rng.integers(2**62)))
     torch.manual_seed(int(rng.integers(2**62)))  # the fresh network's initialisation
     net = make_q_network(cfg, params)
+    mask = _valid_mask(obs)
+    valid = mask.gather(1, label[:, None]).squeeze(1)  # a masked label: no finite loss
+    obs, label, mask = obs[valid], label[valid], mask[valid]
     perm = torch.randperm(len(obs), generator=g)
     val, train = perm[: len(obs) // HELD_OUT], perm[len(obs) // HELD_OUT:]
-    mask = _valid_mask(obs)
     opt = torch.optim.Adam(net.parameters(), lr=cfg.lr)
     sched = torch.optim.lr_scheduler.CosineAnnealingLR(opt, cfg.q_refit_steps)
     t0 = time.perf_counter()
@@ -114,7 +117,7 @@ def refit(cfg: Any, params, obs: torch.Tensor, label: torch.Tensor,
         sched.step()
     net.eval()
     record = {"steps": cfg.q_refit_steps, "batch": cfg.q_refit_batch,
-              "wall_s": time.perf_counter() - t0,
+              "masked_labels_dropped": int((~valid).sum()), "wall_s": time.perf_counter() - t0,
               "held_out": accuracy(net, obs[val], label[val])}
     if old is not None:
         record["before"] = accuracy(old, obs[val], label[val])

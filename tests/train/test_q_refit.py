@@ -61,12 +61,15 @@ def test_refit_fits_the_labels_and_is_seeded():
     label = torch.where(has, nxt, torch.full_like(nxt, p.K))
     net, rec = q_refit.refit(cfg, p, obs, label)
     net2, _ = q_refit.refit(cfg, p, obs, label)
+    bad = label.clone()
+    bad[0] = int((~mask[0]).nonzero()[0])  # a label its mask forbids: dropped, counted
+    assert q_refit.refit(cfg, p, obs, bad)[1]["masked_labels_dropped"] == 1
     sd2 = net2.state_dict()
     assert all(torch.equal(v, sd2[k]) for k, v in net.state_dict().items())
     train_acc = q_refit.accuracy(net, obs, label)
     assert train_acc["all"] > 0.8 and not net.training
     assert rec["held_out"]["states"] == 200 // q_refit.HELD_OUT and rec["steps"] == 60
-    assert "before" not in rec
+    assert "before" not in rec and rec["masked_labels_dropped"] == 0
 
 
 def test_bad_refit_values_name_the_key():
