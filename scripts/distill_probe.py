@@ -72,7 +72,7 @@ import torch
 from dqjl_marl import core
 from dqjl_marl.policies import rollout
 from dqjl_marl.suites import load_suite
-from dqjl_marl.train import dqfd
+from dqjl_marl.train import dqfd, q_refit
 from dqjl_marl.train.dqfd_learner import _valid_mask
 from dqjl_marl.train.q_refit import rearmost_lane0
 from dqjl_marl.train.qpolicy import QPolicy
@@ -381,10 +381,8 @@ class TwoHopRelation(RelationQNetwork):
 
 
 def greedy(model, obs, mask, idx) -> torch.Tensor:
-    """The network's masked greedy actions on the states ``idx`` (in chunks of 4096)."""
-    with torch.no_grad():
-        return torch.cat([masked_values(model(obs[c]), mask[c]).argmax(1)
-                          for c in idx.split(4096)])
+    """The network's masked greedy actions on the states ``idx`` (the q_refit stage's)."""
+    return q_refit.greedy(model, obs[idx], mask[idx])
 
 
 def wrong_pullovers(model, obs, label, mask, idx, pred=None) -> tuple[int, int]:

@@ -29,7 +29,7 @@ from typing import Any
 import numpy as np
 import torch
 
-from dqjl_marl.train.dqfd_learner import _valid_mask, make_q_network
+from dqjl_marl.train.dqfd_learner import _valid_mask, demo_loss, make_q_network
 from dqjl_marl.train.seeding import STREAMS
 from dqjl_marl.train.updaters import masked_values
 
@@ -108,7 +108,7 @@ def refit(cfg: Any, params, obs: torch.Tensor, label: torch.Tensor,
     net.train()
     for _ in range(cfg.q_refit_steps):
         b = train[torch.randint(len(train), (cfg.q_refit_batch,), generator=g)]
-        loss = torch.nn.functional.cross_entropy(masked_values(net(obs[b]), mask[b]), label[b])
+        loss = demo_loss("ce", net(obs[b]), mask[b], label[b], 0.0).mean()
         opt.zero_grad()
         loss.backward()
         if cfg.grad_clip is not None:
