@@ -62,6 +62,7 @@ from dqjl_marl.train.dqfd_learner import (  # noqa: F401 (re-exported)
     make_model,
     make_network,
     margin_loss,
+    risk_heads_of,
 )
 from dqjl_marl.train.fields import check_env_overrides, check_learner_fields
 from dqjl_marl.train.risk_head import RiskLearner, RiskReplay
@@ -160,6 +161,7 @@ class DQfDConfig:
     risk_round_updates: int
     q_refit_steps: int
     q_refit_batch: int
+    risk_ensemble: int
     demo_transitions: int
     demo_ratio: float
     demo_loss: Literal["margin", "ce"]
@@ -189,7 +191,7 @@ class DQfDConfig:
         "observation": "central", "teacher": {}, "risk_head": False, "risk_tau": 0.05,
         "risk_verify": 0, "risk_observation": lambda run: run.get("observation", "central"),
         "risk_rounds": 0, "risk_round_steps": 2500, "risk_round_updates": 8000,
-        "q_refit_steps": 0, "q_refit_batch": 256}
+        "q_refit_steps": 0, "q_refit_batch": 256, "risk_ensemble": 1}
     """Keys added after the first runs, with the value those runs trained with (a callable: of
     the run's mapping), so a run folder written before them loads, evaluates and resumes as
     trained."""
@@ -212,16 +214,9 @@ class DQfDConfig:
         need(0.0 < self.risk_tau < 1.0, "risk_tau", "in (0, 1)")
         need(self.risk_verify == 0 or (self.risk_verify >= 1 and self.risk_head),
              "risk_verify", "0, or >= 1 rollouts with risk_head true")
-        need(self.risk_rounds == 0 or (self.risk_rounds >= 1 and self.risk_verify >= 1),
-             "risk_rounds", "0, or >= 1 rounds with risk_head true and risk_verify >= 1 (the "
-             "rounds' labels are risk_verify rollouts)")
-        need(self.risk_round_steps >= 1, "risk_round_steps", ">= 1 batched steps")
-        need(self.risk_round_updates >= 1, "risk_round_updates", ">= 1 updates")
-        need(self.q_refit_steps == 0 or (self.q_refit_steps >= 1
-                                         and self.demo_policy != "none"),
-             "q_refit_steps", "0, or >= 1 steps with a demo_policy (its labels are the "
-             "demonstrator's actions)")
-        need(self.q_refit_batch >= 1, "q_refit_batch", ">= 1 rows")
+        from dqjl_marl.train.risk_rounds import check_stage_fields
+
+        check_stage_fields(self, need)
 
 
 def is_dqfd_mapping(data: Any) -> bool:
@@ -448,6 +443,7 @@ class DQfDTrainer(cdqn.CentralDQNTrainer):
             from dqjl_marl.train.risk_rounds import run_rounds
 
             self.rounds, self.refit, deployed = run_rounds(self)
+            self.model = make_model(self.cfg, self.params, risk_heads_of(deployed))
             self.model.load_state_dict(deployed)
         self.q_values = self.model
         return super().finish()
@@ -471,7 +467,7 @@ def load_model(run_dir: Path, checkpoint: str = "best"):
     path = Path(run_dir) / "checkpoints" / f"{checkpoint}.pt"
     data = ckpt.load(path, DQfDTrainer.CHECKPOINT_FORMAT)
     torch.set_num_threads(cfg.threads)
-    model = make_model(cfg, params)
+    model = make_model(cfg, params, risk_heads_of(data.get("model", {})))
     return ckpt.load_weights(model, data, path), cfg, params
 
 

@@ -52,19 +52,28 @@ def make_q_network(cfg: Any, params: Params) -> nn.Module:
                     model_observation(cfg))
 
 
-def make_model(cfg: Any, params: Params) -> nn.Module:
+def make_model(cfg: Any, params: Params, risk_heads: int = 1) -> nn.Module:
     """The recipe's model: its Q-network, or with ``risk_head`` a
     :class:`~dqjl_marl.train.risk_head.RiskMaskedQ` of two networks of that shape (the
     Q-values and the predicted collision logits), the risk head reading the rows of
     ``risk_observation``; where the two differ, the model reads the wider rows and each
-    network its own leading columns."""
+    network its own leading columns. ``risk_heads > 1``: the risk part is the
+    :class:`~dqjl_marl.train.risk_head.MeanRisk` of that many heads (a deployed
+    ``risk_ensemble``; :func:`risk_heads_of` reads the number back from a state dict)."""
     if not getattr(cfg, "risk_head", False):
         return make_network(cfg, params)
-    from dqjl_marl.train.risk_head import RiskMaskedQ
+    from dqjl_marl.train.risk_head import MeanRisk, RiskMaskedQ
 
     risk_obs = getattr(cfg, "risk_observation", cfg.observation)
-    risk = _reading(make_network(cfg, params, risk_obs), risk_obs, model_observation(cfg))
+    heads = [_reading(make_network(cfg, params, risk_obs), risk_obs, model_observation(cfg))
+             for _ in range(risk_heads)]
+    risk = heads[0] if risk_heads == 1 else MeanRisk(heads)
     return RiskMaskedQ(make_q_network(cfg, params), risk, cfg.risk_tau)
+
+
+def risk_heads_of(state_dict: dict[str, Any]) -> int:
+    """The number of risk heads of a :func:`make_model` state dict (1 without an ensemble)."""
+    return len({k.split(".")[2] for k in state_dict if k.startswith("risk.heads.")}) or 1
 
 
 def demo_loss(kind: str, q: torch.Tensor, mask: torch.Tensor, expert: torch.Tensor,

@@ -14,10 +14,10 @@ from dqjl_marl.runs import write_atomic as write_text_atomic
 from dqjl_marl.train import checkpoint as ckpt
 
 RESUME_OVERRIDABLE = ("episodes", "progress", "eval_episodes", "logger", "threads",
-                      "risk_rounds", "q_refit_steps", "q_refit_batch")
+                      "risk_rounds", "q_refit_steps", "q_refit_batch", "risk_ensemble")
 """Config keys a resumed run may change (``dqjl train --resume RUN episodes=4000``), as an
 override or by an edit of the run's ``config.yaml``; any other change is an error
-(``risk_rounds``, ``q_refit_*``: the learning recipe's stages after training,
+(``risk_rounds``, ``risk_ensemble``, ``q_refit_*``: the learning recipe's stages after training,
 :mod:`~dqjl_marl.train.risk_rounds`, :mod:`~dqjl_marl.train.q_refit`)."""
 
 

@@ -45,6 +45,22 @@ class RiskMaskedQ(nn.Module):
         return torch.where(self.veto(obs), torch.finfo(q.dtype).min, q)
 
 
+class MeanRisk(nn.Module):
+    """``(..., K, F) -> (..., K + 1)``: the logit of the mean predicted collision probability
+    of ``heads`` (modules of one output shape), so that a :class:`RiskMaskedQ` masks the
+    actions whose mean exceeds ``tau``: the deployed head of ``risk_ensemble``
+    (:mod:`~dqjl_marl.train.risk_rounds`). The mean is clipped to ``[1e-6, 1 - 1e-6]``
+    before the logit."""
+
+    def __init__(self, heads: list[nn.Module]) -> None:
+        super().__init__()
+        self.heads = nn.ModuleList(heads)
+
+    def forward(self, obs: torch.Tensor) -> torch.Tensor:
+        p = torch.stack([torch.sigmoid(h(obs)) for h in self.heads]).mean(0)
+        return torch.logit(p, eps=1e-6)
+
+
 class Columns(nn.Module):
     """``net`` reading the first ``width`` columns of wider rows: the Q-network or the risk
     head of a :class:`RiskMaskedQ` whose two parts read different observations

@@ -13,9 +13,12 @@ rounds' labels (``risk_round_updates`` Adam steps of the recipe's ``lr``, ``batc
 ``grad_clip``). Round 1 deploys the online head; round ``r`` the head of round ``r - 1``; the
 last round's head replaces ``best``'s (the Q-network is kept bit for bit, or, with
 ``q_refit_steps``, replaced before round 1 by its refit on the run's teacher labels:
-:mod:`dqjl_marl.train.q_refit`, which also runs with ``risk_rounds: 0``). The research behind
-it: docs/results_learning.md, research log, "Session 14" (scripts/risk_inputs.py, the probe
-this stage was built from), "Session 15" and, for the refit, "Session 17" and "Session 18".
+:mod:`dqjl_marl.train.q_refit`, which also runs with ``risk_rounds: 0``); with
+``risk_ensemble: K`` the last round's head and ``K - 1`` further fits on the same labels are
+deployed as the mean of their predicted collision probabilities (:func:`deploy`). The research
+behind it: docs/results_learning.md, research log, "Session 14" (scripts/risk_inputs.py, the
+probe this stage was built from), "Session 15", for the refit "Session 17" and "Session 18",
+for the ensemble "Session 19".
 
 Files, in ``RUN/risk_rounds/best_<env steps of best>/`` (``..._refit<steps>b<batch>/`` with
 the refit, beside ``q_refit.pt``): ``online.pt`` (the ``best``
@@ -53,6 +56,9 @@ from dqjl_marl.train.updaters import masked_values
 
 TOP = 2
 """Labelled actions per state beside the one taken: the best valid ones by Q-value."""
+
+MAX_ENSEMBLE = 16
+"""Most heads ``risk_ensemble`` fits (each costs a round's fit)."""
 
 VAL_SHARE = 10
 """One row in this many is held out of each fit, for its logged loss."""
@@ -125,6 +131,69 @@ def fit(head: torch.nn.Module, labels: list[dict[str, Any]], updates: int, batch
         return float(risk_loss(head(obs[val]), n[val], k[val])) if val.numel() else float("nan")
 
 
+def check_stage_fields(cfg: Any, need) -> None:
+    """Check the keys of the stages after training (:class:`~dqjl_marl.train.dqfd.DQfDConfig`'s
+    ``risk_rounds``, ``risk_round_*``, ``risk_ensemble``, ``q_refit_*``) with its ``need``."""
+    need(cfg.risk_rounds == 0 or (cfg.risk_rounds >= 1 and cfg.risk_verify >= 1),
+         "risk_rounds", "0, or >= 1 rounds with risk_head true and risk_verify >= 1 (the "
+         "rounds' labels are risk_verify rollouts)")
+    need(cfg.risk_round_steps >= 1, "risk_round_steps", ">= 1 batched steps")
+    need(cfg.risk_round_updates >= 1, "risk_round_updates", ">= 1 updates")
+    need(cfg.risk_ensemble == 1 or (2 <= cfg.risk_ensemble <= MAX_ENSEMBLE
+                                    and cfg.risk_rounds >= 1),
+         "risk_ensemble", f"1, or 2 to {MAX_ENSEMBLE} heads with risk_rounds >= 1 (they are "
+         "the last round's fits)")
+    need(cfg.q_refit_steps == 0 or (cfg.q_refit_steps >= 1 and cfg.demo_policy != "none"),
+         "q_refit_steps", "0, or >= 1 steps with a demo_policy (its labels are the "
+         "demonstrator's actions)")
+    need(cfg.q_refit_batch >= 1, "q_refit_batch", ">= 1 rows")
+
+
+def fit_head(cfg, p, labels: list[dict[str, Any]], r: int, j: int = 1) -> tuple[Any, float]:
+    """Round ``r``'s fit ``j`` (``j > 1``: the further heads of ``risk_ensemble``): a fresh
+    head of the recipe's shape, its initialisation and minibatch order seeded by ``seed``,
+    ``r`` and ``j`` (``j = 1``: the seeds of the rounds' first runs), fit by :func:`fit`;
+    returns it and its held-out loss."""
+    torch.manual_seed(cfg.seed + 100 + r + 1000 * (j - 1))
+    head = make_model(cfg, p).risk  # a fresh initialisation
+    g = torch.Generator().manual_seed(cfg.seed * 1000 + r + 10 ** 6 * (j - 1))
+    val = fit(head, labels, cfg.risk_round_updates, cfg.batch_size, cfg.lr, cfg.grad_clip, g)
+    return head, val
+
+
+def deploy(cfg, p, model, folder: Path, labels: list[dict[str, Any]], records) -> Any:
+    """The model ``best`` holds after the rounds: ``model`` (its Q-network and the last
+    round's head), or with ``risk_ensemble: K > 1`` its Q-network masked by the
+    :class:`~dqjl_marl.train.risk_head.MeanRisk` of the last round's head and ``K - 1``
+    further fits on the same labels (``head_<R>_<j>.pt``, j = 2..K; their held-out losses in
+    the last round's record as ``ensemble_val_loss``)."""
+    K, R = cfg.risk_ensemble, cfg.risk_rounds
+    heads, losses = [model.risk], []
+    for j in range(2, K + 1):
+        path = folder / f"head_{R}_{j}.pt"
+        if path.is_file():
+            head = make_model(cfg, p).risk
+            saved = torch.load(path, weights_only=True)
+            head.load_state_dict(saved["head"])
+            val = saved["val_loss"]
+        else:
+            head, val = fit_head(cfg, p, labels, R, j)
+            _save(path, {"head": head.state_dict(), "val_loss": val})
+        heads.append(head)
+        losses.append(val)
+    last = next(rec for rec in records if rec["round"] == R)
+    if last.get("ensemble_val_loss", []) != losses:  # the fits of the deployed ensemble
+        last["ensemble_val_loss"] = losses
+        write_atomic(folder / "rounds.json", json.dumps(records, indent=1))
+    if K == 1:
+        return model
+    out = make_model(cfg, p, risk_heads=K)
+    out.q.load_state_dict(model.q.state_dict())
+    for slot, head in zip(out.risk.heads, heads, strict=True):
+        slot.load_state_dict(head.state_dict())
+    return out.eval()
+
+
 def _save(path: Path, obj: Any) -> None:
     tmp = path.with_suffix(".tmp")  # a crash mid-write keeps the files written before
     torch.save(obj, tmp)
@@ -175,16 +244,13 @@ def run_rounds(trainer) -> tuple[list[dict[str, Any]], dict[str, Any] | None,
                           cfg.num_envs, cfg.risk_verify)
             _save(lab_path, lab)
         labels.append(lab)
-        torch.manual_seed(cfg.seed + 100 + r)
-        head = make_model(cfg, p).risk  # a fresh initialisation
         if head_path.is_file():
+            head = make_model(cfg, p).risk
             saved = torch.load(head_path, weights_only=True)
             head.load_state_dict(saved["head"])
             val = saved["val_loss"]
         else:
-            g = torch.Generator().manual_seed(cfg.seed * 1000 + r)
-            val = fit(head, labels, cfg.risk_round_updates, cfg.batch_size, cfg.lr,
-                      cfg.grad_clip, g)
+            head, val = fit_head(cfg, p, labels, r)
             _save(head_path, {"head": head.state_dict(), "val_loss": val})
         model.risk.load_state_dict(head.state_dict())
         model.eval()
@@ -194,9 +260,12 @@ def run_rounds(trainer) -> tuple[list[dict[str, Any]], dict[str, Any] | None,
                             "veto_share": lab["veto_share"], "val_loss": val,
                             "wall_s": time.perf_counter() - t0})
             write_atomic(log_path, json.dumps(records, indent=1))
+    if cfg.risk_rounds:
+        model = deploy(cfg, p, model, folder, labels, records)
     data = dict(data)
     data["model"] = model.state_dict()
     data["config"] = {**data["config"], "risk_rounds": cfg.risk_rounds,
-                      "q_refit_steps": cfg.q_refit_steps, "q_refit_batch": cfg.q_refit_batch}
+                      "q_refit_steps": cfg.q_refit_steps, "q_refit_batch": cfg.q_refit_batch,
+                      "risk_ensemble": cfg.risk_ensemble}
     ckpt.save(best, data, fmt)
     return records, refit, data["model"]

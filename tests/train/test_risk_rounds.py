@@ -99,7 +99,8 @@ def _stage(run):
 def test_rounds_added_to_a_finished_run_then_more_rounds(tmp_path):
     """``risk_rounds=1`` on a run trained without the stage keeps training's best as
     ``online.pt``, keeps its Q-network bit for bit and puts the round's head into ``best``; a
-    second resume with one more round reuses round 1's files."""
+    second resume with one more round reuses round 1's files; then ``risk_ensemble``
+    (:func:`_ensemble_then_back`)."""
     from dqjl_marl.train.policy import load_policy
 
     run = tmp_path / "run"
@@ -136,3 +137,82 @@ def test_rounds_added_to_a_finished_run_then_more_rounds(tmp_path):
     pol = load_policy(run)
     assert pol.model.observation == "reported"
     assert all(torch.equal(pol.model.state_dict()[k], v) for k, v in best.items())
+    _ensemble_then_back(run, folder, 2)
+
+
+def test_mean_risk_masks_where_the_mean_probability_exceeds_tau():
+    from dqjl_marl.train.risk_head import MeanRisk, RiskMaskedQ
+
+    class Const(torch.nn.Module):
+        def __init__(self, logits):
+            super().__init__()
+            self.logits = torch.tensor(logits)
+            self.n_slots = len(logits) - 1
+
+        def forward(self, obs):
+            return self.logits.expand(*obs.shape[:-2], -1)
+
+    # probabilities 0.01 / 0.05 per action: means 0.03, 0.01, 0.05 (nobody: never masked)
+    p1, p2 = torch.tensor([0.01, 0.01, 0.09]), torch.tensor([0.05, 0.01, 0.01])
+    mean = MeanRisk([Const(torch.logit(p1).tolist()), Const(torch.logit(p2).tolist())])
+    obs = torch.zeros(4, 2, 3)
+    assert torch.allclose(torch.sigmoid(mean(obs)), ((p1 + p2) / 2).expand(4, -1), atol=1e-6)
+    model = RiskMaskedQ(Const([1.0, 2.0, 0.0]), mean, 0.02)
+    assert model.veto(obs)[0].tolist() == [True, False, False]
+
+
+def test_risk_heads_of_reads_the_ensemble_size():
+    from dqjl_marl.train.dqfd_learner import risk_heads_of
+
+    assert risk_heads_of({"q.w": 0, "risk.net.w": 0}) == 1
+    assert risk_heads_of({"q.w": 0, **{f"risk.heads.{i}.net.w": 0 for i in range(3)}}) == 3
+    assert risk_heads_of({}) == 1
+
+
+def test_bad_ensemble_values_name_the_key():
+    from dqjl_marl.config import ConfigError
+
+    with pytest.raises(ConfigError, match=r"'risk_ensemble' .*risk_rounds >= 1"):
+        load_config("distill_central", {"risk_ensemble": 2})
+    for bad in (0, risk_rounds.MAX_ENSEMBLE + 1):
+        with pytest.raises(ConfigError, match=r"'risk_ensemble' .*1, or 2 to"):
+            load_config("distill_central", {"risk_rounds": 1, "risk_ensemble": bad})
+    assert load_config("distill_central").risk_ensemble == 1
+
+
+def _ensemble_then_back(run, folder, R):
+    """``risk_ensemble=3`` on ``run`` (its rounds done, the last ``R``) deploys the mean of
+    round R's head and two further fits (seeded apart, saved beside it); ``risk_ensemble=1``
+    later puts the one head back, bit for bit, and reuses every file; the evaluated policy
+    loads either shape."""
+    from dqjl_marl.train.policy import load_policy
+
+    fmt = dqfd.DQfDTrainer.CHECKPOINT_FORMAT
+    single = ckpt.load(run / "checkpoints" / "best.pt", fmt)["model"]
+    res = train_cli(["--resume", str(run), "risk_ensemble=3"])
+    assert res.exit_code == 0, res.output
+    head = (folder / f"head_{R}.pt").read_bytes()
+    heads = [torch.load(folder / name, weights_only=True)["head"]
+             for name in (f"head_{R}.pt", f"head_{R}_2.pt", f"head_{R}_3.pt")]
+    best = ckpt.load(run / "checkpoints" / "best.pt", fmt)["model"]
+    for key, v in best.items():
+        if key.startswith("q."):
+            assert torch.equal(v, single[key])
+        else:
+            i, rest = key[len("risk.heads."):].split(".", 1)
+            assert torch.equal(v, heads[int(i)][rest])
+    assert any(not torch.equal(heads[0][k], heads[1][k]) for k in heads[0])  # other fits
+    assert len(json.loads((folder / "rounds.json").read_text())[-1]["ensemble_val_loss"]) == 2
+    pol = load_policy(run)
+    obs = torch.rand(5, pol.model.n_slots, 7)  # reported rows: the model's widest
+    with torch.no_grad():
+        p = torch.stack([torch.sigmoid(h(obs)) for h in pol.model.risk.heads]).mean(0)
+        assert torch.allclose(torch.sigmoid(pol.model.risk(obs)), p, atol=1e-5)
+    res = train_cli(["--resume", str(run), "risk_ensemble=1"])
+    assert res.exit_code == 0, res.output
+    assert (folder / f"head_{R}.pt").read_bytes() == head
+    best = ckpt.load(run / "checkpoints" / "best.pt", fmt)["model"]
+    assert best.keys() == single.keys()
+    assert all(torch.equal(best[k], single[k]) for k in single)
+    assert json.loads((folder / "rounds.json").read_text())[-1]["ensemble_val_loss"] == []
+    assert load_policy(run).model.risk.__class__.__name__ != "MeanRisk"

@@ -35,6 +35,7 @@ risk_round_steps: 2500        # risk_rounds: batched steps (x num_envs scenarios
 risk_round_updates: 8000      # risk_rounds: Adam steps of each round's fresh head
 q_refit_steps: 0              # after training: refit a fresh Q-network to convergence on the run's stored teacher labels, this many Adam steps (dqjl_marl/train/q_refit.py), before any risk_rounds; 0: off
 q_refit_batch: 256            # q_refit_steps: rows per step
+risk_ensemble: 1              # risk_rounds: the deployed head averages the predicted collision probability of this many fits of the last round's fresh head on its labels (dqjl_marl/train/risk_rounds.py); 1: the one fit
 demo_transitions: 50000       # transitions of demonstrator episodes kept in replay for good (0: none)
 demo_ratio: 0.25              # share of each batch drawn from the demonstrations
 demo_loss: ce                 # demonstration loss: ce (masked cross-entropy of the Q-values) | margin (DQfD's large margin)

@@ -18,6 +18,8 @@
 # ~13 min, before the rounds) with risk_rounds=3 meets the realistic bar on three seeds: 0.2-0.9%
 # collisions, EMV 1.0-1.6% faster than siren on the full grid (a 4th round puts one seed back
 # at 1.7%: "Session 18"); `dqjl train --resume RUN q_refit_steps=8000 risk_rounds=3` adds both.
+# risk_ensemble=3 (deploy the mean of three fits of the last round's head) is built but not yet
+# measured ("Session 19"; scripts/stage_runs.sh is the measurement).
 # `dqjl train --config distill_central [scenario=paper] [seed=1] [key=value ...]`. Every key is required.
 recipe: distill               # recipe name in tables and figures
 algorithm: dqfd               # the learning-recipe trainer (dqjl_marl/train/dqfd.py)
@@ -52,6 +54,7 @@ risk_round_steps: 2500        # risk_rounds: batched steps (x num_envs scenarios
 risk_round_updates: 8000      # risk_rounds: Adam steps of each round's fresh head
 q_refit_steps: 0              # after training: refit a fresh Q-network to convergence on the run's stored teacher labels, this many Adam steps (dqjl_marl/train/q_refit.py), before any risk_rounds; 0: off
 q_refit_batch: 256            # q_refit_steps: rows per step
+risk_ensemble: 1              # risk_rounds: the deployed head averages the predicted collision probability of this many fits of the last round's fresh head on its labels (dqjl_marl/train/risk_rounds.py); 1: the one fit
 demo_transitions: 20000       # transitions of demonstrator episodes kept in replay for good (0: none)
 demo_ratio: 0.25              # share of each batch drawn from the demonstrations
 demo_loss: ce                 # demonstration loss: ce (masked cross-entropy of the Q-values) | margin (DQfD's large margin)
