@@ -161,6 +161,19 @@ def fit_head(cfg, p, labels: list[dict[str, Any]], r: int, j: int = 1) -> tuple[
     return head, val
 
 
+def head_file(path: Path, cfg, p, labels: list[dict[str, Any]], r: int, j: int = 1):
+    """The head saved in ``path`` and its held-out loss, or :func:`fit_head`'s, then saved
+    there (a stopped stage goes on from the fits it finds)."""
+    if not path.is_file():
+        head, val = fit_head(cfg, p, labels, r, j)
+        _save(path, {"head": head.state_dict(), "val_loss": val})
+        return head, val
+    head = make_model(cfg, p).risk
+    saved = torch.load(path, weights_only=True)
+    head.load_state_dict(saved["head"])
+    return head, saved["val_loss"]
+
+
 def deploy(cfg, p, model, folder: Path, labels: list[dict[str, Any]], records) -> Any:
     """The model ``best`` holds after the rounds: ``model`` (its Q-network and the last
     round's head), or with ``risk_ensemble: K > 1`` its Q-network masked by the
@@ -170,15 +183,7 @@ def deploy(cfg, p, model, folder: Path, labels: list[dict[str, Any]], records) -
     K, R = cfg.risk_ensemble, cfg.risk_rounds
     heads, losses = [model.risk], []
     for j in range(2, K + 1):
-        path = folder / f"head_{R}_{j}.pt"
-        if path.is_file():
-            head = make_model(cfg, p).risk
-            saved = torch.load(path, weights_only=True)
-            head.load_state_dict(saved["head"])
-            val = saved["val_loss"]
-        else:
-            head, val = fit_head(cfg, p, labels, R, j)
-            _save(path, {"head": head.state_dict(), "val_loss": val})
+        head, val = head_file(folder / f"head_{R}_{j}.pt", cfg, p, labels, R, j)
         heads.append(head)
         losses.append(val)
     last = next(rec for rec in records if rec["round"] == R)
@@ -244,14 +249,7 @@ def run_rounds(trainer) -> tuple[list[dict[str, Any]], dict[str, Any] | None,
                           cfg.num_envs, cfg.risk_verify)
             _save(lab_path, lab)
         labels.append(lab)
-        if head_path.is_file():
-            head = make_model(cfg, p).risk
-            saved = torch.load(head_path, weights_only=True)
-            head.load_state_dict(saved["head"])
-            val = saved["val_loss"]
-        else:
-            head, val = fit_head(cfg, p, labels, r)
-            _save(head_path, {"head": head.state_dict(), "val_loss": val})
+        head, val = head_file(head_path, cfg, p, labels, r)
         model.risk.load_state_dict(head.state_dict())
         model.eval()
         if not any(rec["round"] == r for rec in records):
