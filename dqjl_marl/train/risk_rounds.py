@@ -152,8 +152,9 @@ def check_stage_fields(cfg: Any, need) -> None:
 def fit_head(cfg, p, labels: list[dict[str, Any]], r: int, j: int = 1) -> tuple[Any, float]:
     """Round ``r``'s fit ``j`` (``j > 1``: the further heads of ``risk_ensemble``): a fresh
     head of the recipe's shape, its initialisation and minibatch order seeded by ``seed``,
-    ``r`` and ``j`` (``j = 1``: the seeds of the rounds' first runs), fit by :func:`fit`;
-    returns it and its held-out loss."""
+    ``r`` and ``j`` (``j = 1``: the seeds the rounds used before ``risk_ensemble``, so an
+    earlier run's rounds fit again bit for bit), fit by :func:`fit`; returns it and its
+    held-out loss."""
     torch.manual_seed(cfg.seed + 100 + r + 1000 * (j - 1))
     head = make_model(cfg, p).risk  # a fresh initialisation
     g = torch.Generator().manual_seed(cfg.seed * 1000 + r + 10 ** 6 * (j - 1))
