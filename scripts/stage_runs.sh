@@ -28,7 +28,9 @@ grid=(-s "${SUITE:-paper_grid}" --preset realistic -w 1 --no-progress)
 read -r -a extra <<< "${TRAIN_EXTRA:-}"
 mkdir -p "$out/eval"
 (
-    nice -n 19 "$dqjl" evaluate -p siren "${grid[@]}" -o "$out/eval/siren"
+    # the seeds' evaluations wait for one of these two files
+    nice -n 19 "$dqjl" evaluate -p siren "${grid[@]}" -o "$out/eval/siren" ||
+        { touch "$out/eval/siren.failed"; exit 1; }
     touch "$out/eval/siren.done"
     nice -n 19 "$dqjl" evaluate -p safe_sequential "${grid[@]}" --baseline "$out/eval/siren" \
         -o "$out/eval/ss"
@@ -40,7 +42,13 @@ for seed in "$@"; do
         "$dqjl" train --config distill_central "seed=$seed" risk_observation=reported \
             q_refit_steps=8000 risk_rounds=3 eval_episodes=0 progress=false "${extra[@]}" \
             --run-dir "$run"
-        while [ ! -f "$out/eval/siren.done" ]; do sleep 10; done
+        while [ ! -f "$out/eval/siren.done" ]; do
+            if [ -f "$out/eval/siren.failed" ]; then
+                echo "siren's evaluation failed: see $out/baselines.log" >&2
+                exit 1
+            fi
+            sleep 10
+        done
         "$dqjl" evaluate -p "$run" "${grid[@]}" --baseline "$out/eval/siren" -o "$out/eval/r3_s$seed"
         "$dqjl" train --resume "$run" risk_ensemble=3
         "$dqjl" evaluate -p "$run" "${grid[@]}" --baseline "$out/eval/siren" \
