@@ -1,8 +1,9 @@
 #!/usr/bin/env bash
 # distill_central with both stages after training, trained from scratch, and risk_ensemble
-# measured on the same runs (docs/results_learning.md, research log, "Session 19"). For each
+# measured on the same runs (docs/results_learning.md, research log, "Session 19", "Session 20":
+# seeds 3 and 4; the recipe's defaults since). For each
 # SEED, in parallel (one core each): train `--config distill_central seed=SEED
-# risk_observation=reported q_refit_steps=8000 risk_rounds=3`, evaluate `best` (the refit
+# risk_observation=reported q_refit_steps=8000 risk_rounds=3 risk_ensemble=1`, evaluate `best` (the refit
 # Q-network masked by the third round's head alone) on the full paper_grid under realistic,
 # then resume with risk_ensemble=3 (two more fits of that head on the same labels, their mean
 # deployed) and evaluate again. siren's and safe_sequential's rows of the same suite come first,
@@ -40,7 +41,8 @@ for seed in "$@"; do
     (
         run="$out/s$seed"
         "$dqjl" train --config distill_central "seed=$seed" risk_observation=reported \
-            q_refit_steps=8000 risk_rounds=3 eval_episodes=0 progress=false "${extra[@]}" \
+            q_refit_steps=8000 risk_rounds=3 risk_ensemble=1 eval_episodes=0 progress=false \
+            "${extra[@]}" \
             --run-dir "$run"
         while [ ! -f "$out/eval/siren.done" ]; do
             if [ -f "$out/eval/siren.failed" ]; then

@@ -83,7 +83,7 @@ def test_bad_refit_values_name_the_key():
         load_config("distill_central", {"q_refit_steps": -1})
     with pytest.raises(ConfigError, match=r"'q_refit_batch' .*>= 1"):
         load_config("distill_central", {"q_refit_batch": 0})
-    assert load_config("distill_central").q_refit_steps == 0
+    assert load_config("distill_central").q_refit_steps == 8000
 
 
 def test_refit_added_to_a_finished_run_then_a_round(tmp_path):

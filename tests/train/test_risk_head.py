@@ -22,6 +22,9 @@ TINY = [
     "progress=false", "eps_steps=200", "loss_log_every=5", "embed_dim=8",
     "demo_policy=planner", "teacher={n_samples: 4, verify_samples: 8}", "risk_head=true",
     "risk_verify=8",
+    # the recipe without its stages after training (its defaults run them); each test that
+    # wants one names it after TINY (the last value of a key wins)
+    "risk_observation=central", "q_refit_steps=0", "risk_rounds=0", "risk_ensemble=1",
 ]
 
 
@@ -253,7 +256,8 @@ def test_risk_observation_gives_the_head_its_own_rows_and_the_q_network_its_own(
         assert not torch.equal(model.risk(obs), model.risk(flipped))
         expect = torch.where(model.veto(obs), torch.finfo(torch.float32).min, model.q(obs))
         assert torch.equal(model(obs), expect)
-    plain = dqfd.make_model(load_config("distill_central", {"embed_dim": 8}), p)
+    plain = dqfd.make_model(load_config("distill_central", {"embed_dim": 8,
+                                                           "risk_observation": "central"}), p)
     assert plain.observation == "central" and not isinstance(plain.q, Columns)
     assert with_legacy_defaults(dqfd.DQfDConfig, {"observation": "reported"})[
         "risk_observation"] == "reported"

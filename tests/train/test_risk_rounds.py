@@ -19,6 +19,7 @@ from dqjl_marl.train.config import load_config
 from dqjl_marl.train.teachers import PlannerTeacher
 
 ROUNDS = ["risk_round_steps=3", "risk_round_updates=5"]
+CENTRAL = {"embed_dim": 8, "risk_observation": "central"}  # a head reading central rows
 
 
 def test_label_actions_are_the_two_best_valid_and_the_one_taken():
@@ -36,7 +37,7 @@ def test_collected_labels_are_rollouts_of_the_labelled_actions():
     """Every stored row has ``rollouts`` rollouts on each labelled non-nobody action and none
     elsewhere; collisions never exceed rollouts; the policy's episodes are counted."""
     p = core.load_preset("realistic")
-    cfg = load_config("distill_central", {"embed_dim": 8})
+    cfg = load_config("distill_central", CENTRAL)
     torch.manual_seed(0)
     model = dqfd.make_model(cfg, p).eval()
     teacher = PlannerTeacher(np.random.default_rng(1), {"n_samples": 4}, record=True)
@@ -62,7 +63,7 @@ def test_collected_labels_are_rollouts_of_the_labelled_actions():
 
 def test_fit_lowers_the_risk_loss_on_its_labels():
     p = core.load_preset("realistic")
-    cfg = load_config("distill_central", {"embed_dim": 8})
+    cfg = load_config("distill_central", CENTRAL)
     s = core.sample(p, core.keys_from_seeds(range(40)))
     obs = torch.from_numpy(core.observation.central(s))
     n = torch.full((40, p.n_actions), 8.0)
@@ -89,7 +90,7 @@ def test_bad_round_values_name_the_key():
     for key in ("risk_round_steps", "risk_round_updates"):
         with pytest.raises(ConfigError, match=rf"'{key}' .*>= 1"):
             load_config("distill_central", {key: 0})
-    assert load_config("distill_central").risk_rounds == 0
+    assert load_config("distill_central").risk_rounds == 3  # the recipe runs three
 
 
 def _stage(run):
@@ -173,11 +174,11 @@ def test_bad_ensemble_values_name_the_key():
     from dqjl_marl.config import ConfigError
 
     with pytest.raises(ConfigError, match=r"'risk_ensemble' .*risk_rounds >= 1"):
-        load_config("distill_central", {"risk_ensemble": 2})
+        load_config("distill_central", {"risk_rounds": 0, "risk_ensemble": 2})
     for bad in (0, risk_rounds.MAX_ENSEMBLE + 1):
         with pytest.raises(ConfigError, match=r"'risk_ensemble' .*1, or 2 to"):
             load_config("distill_central", {"risk_rounds": 1, "risk_ensemble": bad})
-    assert load_config("distill_central").risk_ensemble == 1
+    assert load_config("distill_central").risk_ensemble == 3
 
 
 def _ensemble_then_back(run, folder, R):
@@ -216,3 +217,32 @@ def _ensemble_then_back(run, folder, R):
     assert all(torch.equal(best[k], single[k]) for k in single)
     assert json.loads((folder / "rounds.json").read_text())[-1]["ensemble_val_loss"] == []
     assert load_policy(run).model.risk.__class__.__name__ != "MeanRisk"
+
+
+def test_the_recipe_as_shipped_runs_its_stages_from_scratch(tmp_path):
+    """``dqjl train --config distill_central`` with its own stage defaults (``q_refit_steps``,
+    three ``risk_rounds``, ``risk_ensemble: 3``, a ``reported`` risk head; only the sizes are
+    tiny): the run ends with the refit, three rounds and a ``best`` of three heads that loads
+    as the evaluated policy."""
+    from test_risk_head import _states
+
+    from dqjl_marl.train.dqfd_learner import risk_heads_of
+    from dqjl_marl.train.policy import load_policy
+
+    stage_keys = ("risk_observation", "q_refit_steps", "risk_rounds", "risk_ensemble")
+    tiny = [x for x in TINY if x.partition("=")[0] not in stage_keys]
+    cfg = load_config("distill_central")
+    assert (cfg.risk_observation, cfg.risk_rounds, cfg.risk_ensemble) == ("reported", 3, 3)
+    run = tmp_path / "run"
+    res = train_cli(["--config", "distill_central", "--run-dir", str(run), *tiny, *ROUNDS,
+                     "q_refit_steps=20", "q_refit_batch=16", "eval_episodes=0"])
+    assert res.exit_code == 0, res.output
+    folder = _stage(run)
+    assert (folder / "q_refit.pt").is_file() and (folder / "head_3_3.pt").is_file()
+    assert [r["round"] for r in json.loads((folder / "rounds.json").read_text())] == [1, 2, 3]
+    best = ckpt.load(run / "checkpoints" / "best.pt", dqfd.DQfDTrainer.CHECKPOINT_FORMAT)
+    assert risk_heads_of(best["model"]) == 3
+    pol = load_policy(run)
+    assert len(pol.model.risk.heads) == 3 and pol.model.observation == "reported"
+    _, s = _states(n=4)
+    assert pol.actions(s).shape == (4,)

@@ -11,15 +11,18 @@
 # and evaluated at risk_tau 0.02, with the student's own greedy actions verified by 32 teacher
 # rollouts (risk_verify), three seeds collide in 0.4-0.8% of the full paper_grid under
 # realistic and beat safe_sequential's return, with the EMV 0.1-2.5% slower than siren
-# ("Session 10"); the evaluated policy is still the network alone. risk_rounds=2 (DAgger rounds
-# of the risk head after training, ~12 min each) reaches 0.5-0.8% collisions at -0.4 to +1.0%
-# against siren ("Session 14", "Session 15"); `dqjl train --resume RUN risk_rounds=2` adds them.
-# q_refit_steps=8000 (refit the Q-network to convergence on the run's stored teacher labels,
-# ~13 min, before the rounds) with risk_rounds=3 meets the realistic bar on three seeds: 0.2-0.9%
-# collisions, EMV 1.0-1.6% faster than siren on the full grid (a 4th round puts one seed back
-# at 1.7%: "Session 18"); `dqjl train --resume RUN q_refit_steps=8000 risk_rounds=3` adds both.
-# risk_ensemble=3 (deploy the mean of three fits of the last round's head) is built but not yet
-# measured ("Session 19"; scripts/stage_runs.sh is the measurement).
+# ("Session 10"); the evaluated policy is still the network alone. The defaults run the
+# stages after training that meet the realistic bar: q_refit_steps 8000 (refit the Q-network to
+# convergence on the run's stored teacher labels, ~8 min), then risk_rounds 3 (DAgger rounds of
+# the risk head, ~13 min each on one core) with risk_observation reported (the risk head reads
+# the reacted flag), and risk_ensemble 3 (best masks its Q-network by the mean collision
+# probability of three fits of the last round's head, ~3 min each). Two seeds trained from
+# scratch so: 0.48 / 0.60% collisions on the full paper_grid under realistic, EMV 1.4 / 1.2%
+# faster than siren, return 55 / 49 above safe_sequential's; the last round's head alone
+# collided in 0.65 / 1.07% ("Session 20"; Session 18: three seeds, one head, 0.2-0.9%, 1.0-1.6%).
+# A run takes ~90 min on one core (training ~35, the stages ~55). risk_observation=central
+# q_refit_steps=0 risk_rounds=0 risk_ensemble=1 is the recipe before Session 20 (no stages);
+# `dqjl train --resume RUN q_refit_steps=8000 risk_rounds=3 risk_ensemble=3` adds them to one.
 # `dqjl train --config distill_central [scenario=paper] [seed=1] [key=value ...]`. Every key is required.
 recipe: distill               # recipe name in tables and figures
 algorithm: dqfd               # the learning-recipe trainer (dqjl_marl/train/dqfd.py)
@@ -48,13 +51,13 @@ teacher: {}                   # planner options on top of dqfd.PLANNER_TEACHER (
 risk_head: true               # a learned risk head masks actions it predicts to collide (demo_policy planner only; dqjl_marl/train/risk_head.py)
 risk_tau: 0.02                # risk_head: actions with predicted collision probability above this are masked (nobody never is)
 risk_verify: 32               # risk_head: this many rollouts of the student's greedy action (with and without the mask) where the teacher ran fewer (0: off)
-risk_observation: central     # risk_head: rows the risk head reads: central | reported (+ the reacted flag); the Q-network reads `observation`
-risk_rounds: 0                # risk_head: DAgger rounds of the risk head after training (dqjl_marl/train/risk_rounds.py): deploy best, label its states by teacher rollouts, refit a fresh head; 0: off
+risk_observation: reported    # risk_head: rows the risk head reads: central | reported (+ the reacted flag); the Q-network reads `observation`
+risk_rounds: 3                # risk_head: DAgger rounds of the risk head after training (dqjl_marl/train/risk_rounds.py): deploy best, label its states by teacher rollouts, refit a fresh head, ~13 min a round on one core; 0: off
 risk_round_steps: 2500        # risk_rounds: batched steps (x num_envs scenarios) of each round's label collection
 risk_round_updates: 8000      # risk_rounds: Adam steps of each round's fresh head
-q_refit_steps: 0              # after training: refit a fresh Q-network to convergence on the run's stored teacher labels, this many Adam steps (dqjl_marl/train/q_refit.py), before any risk_rounds; 0: off
+q_refit_steps: 8000           # after training: refit a fresh Q-network to convergence on the run's stored teacher labels, this many Adam steps (dqjl_marl/train/q_refit.py), before any risk_rounds; 0: off
 q_refit_batch: 256            # q_refit_steps: rows per step
-risk_ensemble: 1              # risk_rounds: the deployed head averages the predicted collision probability of this many fits of the last round's fresh head on its labels (dqjl_marl/train/risk_rounds.py); 1: the one fit
+risk_ensemble: 3              # risk_rounds: the deployed head averages the predicted collision probability of this many fits of the last round's fresh head on its labels (dqjl_marl/train/risk_rounds.py); 1: the one fit (required with risk_rounds 0)
 demo_transitions: 20000       # transitions of demonstrator episodes kept in replay for good (0: none)
 demo_ratio: 0.25              # share of each batch drawn from the demonstrations
 demo_loss: ce                 # demonstration loss: ce (masked cross-entropy of the Q-values) | margin (DQfD's large margin)
