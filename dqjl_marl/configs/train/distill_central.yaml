@@ -16,7 +16,7 @@
 # convergence on the run's stored teacher labels, ~8 min), then risk_rounds 3 (DAgger rounds of
 # the risk head, ~13 min each on one core) with risk_observation reported (the risk head reads
 # the reacted flag), and risk_ensemble 3 (best masks its Q-network by the mean collision
-# probability of three fits of the last round's head, ~3 min each). Two seeds trained from
+# probability of three fits of the last round's head, ~4.5 min each). Two seeds trained from
 # scratch so: 0.48 / 0.60% collisions on the full paper_grid under realistic, EMV 1.4 / 1.2%
 # faster than siren, return 55 / 49 above safe_sequential's; the last round's head alone
 # collided in 0.65 / 1.07% ("Session 20"; Session 18: three seeds, one head, 0.2-0.9%, 1.0-1.6%).
