@@ -15,6 +15,7 @@ from pathlib import Path
 
 import yaml
 
+from dqjl_marl.runs import read_run_mapping, write_atomic
 from dqjl_marl.train import checkpoint as ckpt
 from dqjl_marl.train.dqfd import DQfDTrainer
 from dqjl_marl.train.dqfd_learner import risk_heads_of
@@ -41,10 +42,9 @@ def main() -> None:
     pre = f"risk.heads.{a.j - 1}."
     one = {key: v for key, v in sd.items() if not key.startswith("risk.")}
     one.update({"risk." + key[len(pre):]: v for key, v in sd.items() if key.startswith(pre)})
-    cfg = yaml.safe_load((a.run / "config.yaml").read_text())
-    cfg["risk_ensemble"] = 1
+    cfg = {**read_run_mapping(a.run), "risk_ensemble": 1}
+    write_atomic(a.out / "config.yaml", yaml.safe_dump(cfg, sort_keys=False))
     target.parent.mkdir(parents=True, exist_ok=True)
-    (a.out / "config.yaml").write_text(yaml.safe_dump(cfg, sort_keys=False))
     ckpt.save(target, {**data, "model": one, "config": {**data["config"], "risk_ensemble": 1}},
               fmt)
     print(f"wrote {target}: head {a.j} of {k}")

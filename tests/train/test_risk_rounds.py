@@ -9,7 +9,7 @@ import json
 import numpy as np
 import pytest
 import torch
-from test_risk_head import TINY
+from test_risk_head import TINY, _states
 from train_helpers import train_cli
 
 from dqjl_marl import core
@@ -224,8 +224,6 @@ def test_the_recipe_as_shipped_runs_its_stages_from_scratch(tmp_path):
     three ``risk_rounds``, ``risk_ensemble: 3``, a ``reported`` risk head; only the sizes are
     tiny): the run ends with the refit, three rounds and a ``best`` of three heads that loads
     as the evaluated policy."""
-    from test_risk_head import _states
-
     from dqjl_marl.train.dqfd_learner import risk_heads_of
     from dqjl_marl.train.policy import load_policy
 
