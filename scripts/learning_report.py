@@ -15,10 +15,16 @@ From the `dqjl evaluate` folders of the learning study (``EV/<model>/<name>/epis
 - ``differ``: how often and where the learned policy's decision differs from what
   safe_sequential would do in the same state, along the learned policy's own episodes (first
   ``--n`` paper_grid scenarios of each model).
+- ``bound SIREN [EVAL ...]``: the free-road bound of the EMV passing time
+  (``core.free_road_passing_time``: the EMV alone on the segment, from ``v_b``) as a paired
+  reduction against siren's evaluation folder, overall and per ``v_b``, and for each other
+  folder of the same suite its own reduction beside the bound on the same pairs (the share of
+  the possible saving it reaches).
 
 ``python scripts/learning_report.py table runs/learning/eval``;
 ``python scripts/learning_report.py curves runs/learning docs/img/learning_curves.png``;
-``python scripts/learning_report.py differ runs/learning --n 280``.
+``python scripts/learning_report.py differ runs/learning --n 280``;
+``python scripts/learning_report.py bound runs/eval/siren runs/eval/distill_central__s3``.
 """
 
 from __future__ import annotations
@@ -176,6 +182,36 @@ def differ(runs: Path, n: int) -> None:
                   f"differ, by lane of the vehicle: {where}")
 
 
+def _episodes(folder: Path) -> tuple[dict[str, np.ndarray], str]:
+    import json
+
+    rows = sorted(csv.DictReader((folder / "episodes.csv").open()), key=lambda r: int(r["index"]))
+    cols = {k: np.array([float(r[k]) for r in rows]) for k in ("seed", "v_b", "emv_passing_time")}
+    return cols, json.loads((folder / "meta.json").read_text())["preset"]
+
+
+def bound(siren_dir: Path, others: list[Path]) -> None:
+    siren, preset = _episodes(siren_dir)
+    free = core.free_road_passing_time(core.load_preset(preset), siren["v_b"])
+    red, ci, n = core.paired_reduction(siren["emv_passing_time"], free)
+    print(f"{siren_dir} ({preset}, {len(free)} scenarios): the EMV alone on the segment is "
+          f"{red:.1f} ± {ci:.1f}% faster than siren over siren's {n} passing episodes")
+    for vb in np.unique(siren["v_b"]):
+        m = siren["v_b"] == vb
+        r, c, k = core.paired_reduction(siren["emv_passing_time"][m], free[m])
+        print(f"  v_b = {vb:g} m/s: free road {free[m][0]:.2f} s, {r:.1f} ± {c:.1f}% (n = {k})")
+    for d in others:
+        ev, p = _episodes(d)
+        if p != preset or not np.array_equal(ev["seed"], siren["seed"]):
+            raise SystemExit(f"{d}: not the scenarios of {siren_dir} (preset {p!r}, seeds differ "
+                             "or preset differs); evaluate it on the same suite and preset")
+        pair = np.isfinite(ev["emv_passing_time"])  # the pairs of its own reduction
+        r, c, k = core.paired_reduction(siren["emv_passing_time"], ev["emv_passing_time"])
+        b, _, _ = core.paired_reduction(siren["emv_passing_time"][pair], free[pair])
+        print(f"{d}: {r:.1f} ± {c:.1f}% vs siren (n = {k}); the bound on the same pairs "
+              f"{b:.1f}%: {100 * r / b:.0f}% of the possible saving")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     sub = ap.add_subparsers(dest="cmd", required=True)
@@ -187,11 +223,16 @@ def main() -> None:
     d = sub.add_parser("differ")
     d.add_argument("runs", type=Path)
     d.add_argument("--n", type=int, default=280)
+    b = sub.add_parser("bound")
+    b.add_argument("siren", type=Path)
+    b.add_argument("evals", type=Path, nargs="*")
     args = ap.parse_args()
     if args.cmd == "table":
         table(args.ev)
     elif args.cmd == "curves":
         curves(args.runs, args.out)
+    elif args.cmd == "bound":
+        bound(args.siren, args.evals)
     else:
         differ(args.runs, args.n)
 

@@ -23,6 +23,7 @@ from dqjl_marl.core.dynamics import (
     rollout_emv,
     step,
 )
+from dqjl_marl.core.emv import free_road_passing_time
 from dqjl_marl.core.metrics import (
     METRICS,
     MeanCI,
@@ -57,6 +58,7 @@ __all__ = [
     "episode_metrics",
     "exact",
     "format_mean_ci",
+    "free_road_passing_time",
     "keys_from_generator",
     "keys_from_seeds",
     "limit_yields",

@@ -149,6 +149,7 @@ def emv_step_floats(
     return x_new, v_new
 
 
+_FREE_ROAD_MAX_STEPS = 1_000_000
 _power = np.power  # (a module global: one lookup instead of two per EMV step)
 
 
@@ -179,3 +180,30 @@ def siren_instructions(
     emv = state.emv_x[:, None]
     rear_gap = state.x - state.length - emv
     return state.real & ~state.departed & ~state.z & (state.x > emv) & (rear_gap <= rs)
+
+
+def free_road_passing_time(params: Params, v_b: np.ndarray | float) -> np.ndarray:
+    """EMV passing time [s] on an empty segment: the lower bound of every controller.
+
+    The EMV of docs/model.md §7 starting at ``min(v_b, top speed)`` with no lane-0 vehicle
+    ahead (IDM's free term only) until its front reaches ``L``, with the same explicit Euler
+    steps and the same interpolation within the last step as the metrics: the passing time of a
+    scenario without lane-0 vehicles. A sampled scenario starts with at least one (docs/model.md
+    §2), so this says how much of the EMV's passing time any controller could save at most.
+    """
+    v_b = np.atleast_1d(np.asarray(v_b, dtype=np.float64))
+    x = np.zeros_like(v_b)
+    v = np.minimum(v_b, params.emv_max_speed)
+    t = np.full_like(v_b, np.nan)
+    far = np.full_like(v_b, np.inf)
+    zero = np.zeros_like(v_b)
+    # IDM's free term never decelerates below the top speed, so every row crosses L within
+    # the steps of a start at rest (a few hundred); the cap only guards a degenerate preset
+    for step in range(_FREE_ROAD_MAX_STEPS):
+        x_new, v = emv_step(params, x, v, far, zero, far, zero)
+        t = passing_time(params, np.float64(step), x, x_new, t)
+        x = x_new
+        if not np.isnan(t).any():
+            return t
+    raise ValueError(f"free_road_passing_time: the EMV did not cover L = {params.road_length} m "
+                     f"from v_b = {v_b[np.isnan(t)][:3]} m/s")

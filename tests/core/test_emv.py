@@ -39,6 +39,20 @@ def test_free_road_passing_time(paper, helpers, v_b):
     assert paper.road_length / 10.0 <= t_pass <= paper.road_length / min(v_b, 10.0)
 
 
+def test_core_free_road_passing_time_is_the_empty_lane_metric(paper, helpers):
+    v_b = np.array([0.5, 2.0, 5.0, 9.0, 10.0, 12.0])
+    t = core.free_road_passing_time(paper, v_b)
+    assert t.shape == v_b.shape
+    for vb, tb in zip(v_b, t, strict=True):
+        assert tb == pytest.approx(free_road_passing_time(paper, vb), abs=1e-9)
+        s = core.exact(paper, helpers.scenario([60.0], [1], v_b=float(vb)))
+        s, _ = core.step(s, core.no_instructions(s), paper)
+        assert core.episode_metrics(s, paper)["emv_passing_time"][0] == pytest.approx(tb, abs=1e-9)
+    assert t[-2] == t[-1] == pytest.approx(paper.road_length / paper.emv_max_speed)
+    assert np.all(np.diff(t[:-1]) < 0)  # faster from a faster start
+    assert core.free_road_passing_time(paper, 5.0).shape == (1,)
+
+
 def test_free_road_in_episode_matches_rollout(paper, helpers):
     """Driving the episode on (freeze_done=False) gives the same passing time as the rollout."""
     s0 = core.exact(paper, helpers.scenario([60.0], [1], v_b=5.0))
