@@ -19,7 +19,10 @@ From the `dqjl evaluate` folders of the learning study (``EV/<model>/<name>/epis
   (``core.free_road_passing_time``: the EMV alone on the segment, from ``v_b``) as a paired
   reduction against siren's evaluation folder, overall and per ``v_b``, and for each other
   folder of the same suite its own reduction beside the bound on the same pairs (the share of
-  the possible saving it reaches).
+  the possible saving it reaches). Then the same comparison over *all* scenarios, where a
+  blocked EMV (NaN: it never passes in the model) is charged a finite time: the free-road time
+  plus ``D`` seconds, with the break-even ``D`` at which the policy ties siren, and (with
+  ``--none NONE_EVAL``) the scenario's passing time under ``none``.
 
 ``python scripts/learning_report.py table runs/learning/eval``;
 ``python scripts/learning_report.py curves runs/learning docs/img/learning_curves.png``;
@@ -190,7 +193,7 @@ def _episodes(folder: Path) -> tuple[dict[str, np.ndarray], str]:
     return cols, json.loads((folder / "meta.json").read_text())["preset"]
 
 
-def bound(siren_dir: Path, others: list[Path]) -> None:
+def bound(siren_dir: Path, others: list[Path], none_dir: Path | None = None) -> None:
     siren, preset = _episodes(siren_dir)
     free = core.free_road_passing_time(core.load_preset(preset), siren["v_b"])
     red, ci, n = core.paired_reduction(siren["emv_passing_time"], free)
@@ -200,16 +203,46 @@ def bound(siren_dir: Path, others: list[Path]) -> None:
         m = siren["v_b"] == vb
         r, c, k = core.paired_reduction(siren["emv_passing_time"][m], free[m])
         print(f"  v_b = {vb:g} m/s: free road {free[m][0]:.2f} s, {r:.1f} ± {c:.1f}% (n = {k})")
-    for d in others:
+    def same(d: Path) -> dict[str, np.ndarray]:
         ev, p = _episodes(d)
         if p != preset or not np.array_equal(ev["seed"], siren["seed"]):
             raise SystemExit(f"{d}: not the scenarios of {siren_dir} (preset {p!r}, seeds differ "
                              "or preset differs); evaluate it on the same suite and preset")
+        return ev
+
+    none = None if none_dir is None else same(none_dir)["emv_passing_time"]
+    for d in others:
+        ev = same(d)
         pair = np.isfinite(ev["emv_passing_time"])  # the pairs of its own reduction
         r, c, k = core.paired_reduction(siren["emv_passing_time"], ev["emv_passing_time"])
         b, _, _ = core.paired_reduction(siren["emv_passing_time"][pair], free[pair])
         print(f"{d}: {r:.1f} ± {c:.1f}% vs siren (n = {k}); the bound on the same pairs "
               f"{b:.1f}%: {100 * r / b:.0f}% of the possible saving")
+        _charged(siren["emv_passing_time"], ev["emv_passing_time"], free, none)
+
+
+def _charged(siren: np.ndarray, cand: np.ndarray, free: np.ndarray,
+             none: np.ndarray | None) -> None:
+    """Reductions over all scenarios with a blocked EMV charged a finite passing time."""
+
+    def red(charge: np.ndarray) -> tuple[float, float, int]:
+        return core.paired_reduction(np.where(np.isnan(siren), charge, siren),
+                                     np.where(np.isnan(cand), charge, cand))
+
+    lo, hi = 0.0, 1000.0  # bisection on D (the reduction grows with D where siren blocks more)
+    if red(free + lo)[0] >= 0 or red(free + hi)[0] <= 0:
+        even = "none in [0, 1000] s"
+    else:
+        for _ in range(40):
+            mid = 0.5 * (lo + hi)
+            lo, hi = (mid, hi) if red(free + mid)[0] < 0 else (lo, mid)
+        even = f"D = {lo:.1f} s"
+    parts = [f"D = {D:g} s: {core.format_mean_ci(*red(free + D)[:2], 1)}%" for D in (0, 10, 20)]
+    if none is not None:
+        parts.append(f"at none's time: {core.format_mean_ci(*red(none)[:2], 1)}%")
+    print(f"  all scenarios, a blocked EMV charged free road + D (blocked: siren "
+          f"{100 * np.isnan(siren).mean():.1f}%, this {100 * np.isnan(cand).mean():.1f}%): "
+          f"{'; '.join(parts)}; ties siren at {even}")
 
 
 def main() -> None:
@@ -226,13 +259,14 @@ def main() -> None:
     b = sub.add_parser("bound")
     b.add_argument("siren", type=Path)
     b.add_argument("evals", type=Path, nargs="*")
+    b.add_argument("--none", type=Path, default=None, help="a none evaluation of the same suite")
     args = ap.parse_args()
     if args.cmd == "table":
         table(args.ev)
     elif args.cmd == "curves":
         curves(args.runs, args.out)
     elif args.cmd == "bound":
-        bound(args.siren, args.evals)
+        bound(args.siren, args.evals, args.none)
     else:
         differ(args.runs, args.n)
 
