@@ -192,6 +192,10 @@ def free_road_passing_time(params: Params, v_b: np.ndarray | float) -> np.ndarra
     §2), so this says how much of the EMV's passing time any controller could save at most.
     """
     v_b = np.atleast_1d(np.asarray(v_b, dtype=np.float64))
+    bad = ~(np.isfinite(v_b) & (v_b >= 0))
+    if bad.any():
+        raise ValueError(f"free_road_passing_time: v_b = {v_b[bad][:3].tolist()} is invalid; "
+                         "valid: finite speeds >= 0 m/s")
     x = np.zeros_like(v_b)
     v = np.minimum(v_b, params.emv_max_speed)
     t = np.full_like(v_b, np.nan)

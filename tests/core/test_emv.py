@@ -51,6 +51,8 @@ def test_core_free_road_passing_time_is_the_empty_lane_metric(paper, helpers):
     assert t[-2] == t[-1] == pytest.approx(paper.road_length / paper.emv_max_speed)
     assert np.all(np.diff(t[:-1]) < 0)  # faster from a faster start
     assert core.free_road_passing_time(paper, 5.0).shape == (1,)
+    with pytest.raises(ValueError, match=r"v_b = \[-1.0\] is invalid; valid: finite"):
+        core.free_road_passing_time(paper, [3.0, -1.0])
 
 
 def test_free_road_in_episode_matches_rollout(paper, helpers):
