@@ -1,7 +1,8 @@
 """Tables and figures of the centralized sections of docs/results_learning.md.
 
 From the `dqjl evaluate` folders of the learning study (``EV/<model>/<name>/episodes.csv``,
-``<model>`` = paper, realistic; ``<name>`` = none, siren, safe_sequential, all_now,
+``<model>`` = paper, realistic; ``<name>`` = none, siren, safe_sequential, all_now, teacher
+(``distill_central``'s planner teacher, ``dqjl_marl.train.teachers.PLANNER_TEACHER``),
 ``best_central__s<seed>``, ``distill_central__s<seed>``, ``ablation_<what>``) and the run folders
 (``RUNS/best_central__<model>__s<seed>``):
 
@@ -80,7 +81,8 @@ def table(ev: Path) -> None:
     head = ("| policy | EMV passing time [s] | EMV passes [%] | vs siren [%] | collisions [%] | "
             "return | return − safe_sequential |\n|---|---|---|---|---|---|---|")
     for model in MODELS:
-        base = {p: load(ev, model, p) for p in ("none", "siren", "safe_sequential", "all_now")}
+        base = {p: load(ev, model, p)
+                for p in ("none", "siren", "safe_sequential", "all_now", "teacher")}
         if base["siren"] is None or base["safe_sequential"] is None:
             continue
         print(f"\n#### {model}\n\n{head}")

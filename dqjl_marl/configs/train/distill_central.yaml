@@ -16,10 +16,11 @@
 # convergence on the run's stored teacher labels, ~8 min), then risk_rounds 3 (DAgger rounds of
 # the risk head, ~13 min each on one core) with risk_observation reported (the risk head reads
 # the reacted flag), and risk_ensemble 3 (best masks its Q-network by the mean collision
-# probability of three fits of the last round's head, ~4.5 min each). Two seeds trained from
-# scratch so: 0.48 / 0.60% collisions on the full paper_grid under realistic, EMV 1.4 / 1.2%
-# faster than siren, return 55 / 49 above safe_sequential's; the last round's head alone
-# collided in 0.65 / 1.07% ("Session 20"; Session 18: three seeds, one head, 0.2-0.9%, 1.0-1.6%).
+# probability of three fits of the last round's head, ~4.5 min each). Three seeds trained from
+# scratch so: 0.48 / 0.60 / 0.24% collisions on the full paper_grid under realistic, EMV 1.4 /
+# 1.2 / 1.1% faster than siren, return 55 / 49 / 63 above safe_sequential's ("Session 20",
+# "Session 21"; the last round's head alone: 0.65 / 1.07 / 0.12%; Session 18: three seeds, one
+# head, 0.2-0.9%, 1.0-1.6%).
 # A run takes ~90 min on one core (training ~35, the stages ~55). risk_observation=central
 # q_refit_steps=0 risk_rounds=0 risk_ensemble=1 is the recipe before Session 20 (no stages);
 # `dqjl train --resume RUN q_refit_steps=8000 risk_rounds=3 risk_ensemble=3` adds them to one.
