@@ -205,11 +205,13 @@ def bound(siren_dir: Path, others: list[Path], none_dir: Path | None = None) -> 
         m = siren["v_b"] == vb
         r, c, k = core.paired_reduction(siren["emv_passing_time"][m], free[m])
         print(f"  v_b = {vb:g} m/s: free road {free[m][0]:.2f} s, {r:.1f} ± {c:.1f}% (n = {k})")
+
     def same(d: Path) -> dict[str, np.ndarray]:
         ev, p = _episodes(d)
         if p != preset or not np.array_equal(ev["seed"], siren["seed"]):
-            raise SystemExit(f"{d}: not the scenarios of {siren_dir} (preset {p!r}, seeds differ "
-                             "or preset differs); evaluate it on the same suite and preset")
+            raise SystemExit(f"{d}: not the scenarios of {siren_dir} (preset {p!r} against "
+                             f"{preset!r}, or other scenario seeds); evaluate it on the same "
+                             "suite and preset")
         return ev
 
     none = None if none_dir is None else same(none_dir)["emv_passing_time"]
@@ -231,13 +233,16 @@ def _charged(siren: np.ndarray, cand: np.ndarray, free: np.ndarray,
         return core.paired_reduction(np.where(np.isnan(siren), charge, siren),
                                      np.where(np.isnan(cand), charge, cand))
 
-    lo, hi = 0.0, 1000.0  # bisection on D (the reduction grows with D where siren blocks more)
-    if red(free + lo)[0] >= 0 or red(free + hi)[0] <= 0:
-        even = "none in [0, 1000] s"
+    # bisection on D for the sign change of the reduction (it moves monotonically with D: up
+    # where siren blocks more often, down where the policy does)
+    lo, hi = 0.0, 1000.0
+    sign_lo = red(free + lo)[0] >= 0
+    if sign_lo == (red(free + hi)[0] >= 0):
+        even = "no D in [0, 1000] s"
     else:
         for _ in range(40):
             mid = 0.5 * (lo + hi)
-            lo, hi = (mid, hi) if red(free + mid)[0] < 0 else (lo, mid)
+            lo, hi = (mid, hi) if (red(free + mid)[0] >= 0) == sign_lo else (lo, mid)
         even = f"D = {lo:.1f} s"
     parts = [f"D = {D:g} s: {core.format_mean_ci(*red(free + D)[:2], 1)}%" for D in (0, 10, 20)]
     if none is not None:

@@ -149,7 +149,6 @@ def emv_step_floats(
     return x_new, v_new
 
 
-_FREE_ROAD_MAX_STEPS = 1_000_000
 _power = np.power  # (a module global: one lookup instead of two per EMV step)
 
 
@@ -182,6 +181,9 @@ def siren_instructions(
     return state.real & ~state.departed & ~state.z & (state.x > emv) & (rear_gap <= rs)
 
 
+_FREE_ROAD_MAX_STEPS = 1_000_000  # guards a degenerate preset only (see the loop below)
+
+
 def free_road_passing_time(params: Params, v_b: np.ndarray | float) -> np.ndarray:
     """EMV passing time [s] on an empty segment: the lower bound of every controller.
 
@@ -201,8 +203,8 @@ def free_road_passing_time(params: Params, v_b: np.ndarray | float) -> np.ndarra
     t = np.full_like(v_b, np.nan)
     far = np.full_like(v_b, np.inf)
     zero = np.zeros_like(v_b)
-    # IDM's free term never decelerates below the top speed, so every row crosses L within
-    # the steps of a start at rest (a few hundred); the cap only guards a degenerate preset
+    # on a free road IDM never brakes (1 - (v / v0)^4 >= 0 for v <= v0), so every row crosses
+    # L within the steps of a start at rest (under a hundred for the shipped presets)
     for step in range(_FREE_ROAD_MAX_STEPS):
         x_new, v = emv_step(params, x, v, far, zero, far, zero)
         t = passing_time(params, np.float64(step), x, x_new, t)

@@ -28,7 +28,7 @@ def test_bound_reports_siren_and_the_share_of_another_policy(tmp_path):
     assert any(line.strip().startswith("v_b = ") for line in lines)
     assert "of the possible saving" in lines[-2]
     # paper blocks no EMV: the charge changes nothing, so no charge ties the two
-    assert "at none's time" in lines[-1] and "ties siren at none in [0, 1000] s" in lines[-1]
+    assert "at none's time" in lines[-1] and "ties siren at no D in [0, 1000] s" in lines[-1]
     # another preset is not the same scenarios: refused, naming the folder
     bad = _run(tmp_path / "siren", tmp_path / "none_real")
     assert bad.returncode != 0 and "none_real" in bad.stderr
