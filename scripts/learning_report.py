@@ -188,11 +188,13 @@ def differ(runs: Path, n: int) -> None:
 
 
 def _episodes(folder: Path) -> tuple[dict[str, np.ndarray], str]:
-    import json
+    """An evaluation folder's per-scenario columns (by index) and its preset."""
+    from dqjl_marl.experiments.compare import load_evaluation
 
-    rows = sorted(csv.DictReader((folder / "episodes.csv").open()), key=lambda r: int(r["index"]))
+    ev = load_evaluation(folder)
+    rows = [ev["rows"][i] for i in sorted(ev["rows"])]
     cols = {k: np.array([float(r[k]) for r in rows]) for k in ("seed", "v_b", "emv_passing_time")}
-    return cols, json.loads((folder / "meta.json").read_text())["preset"]
+    return cols, ev["meta"]["preset"]
 
 
 def bound(siren_dir: Path, others: list[Path], none_dir: Path | None = None) -> None:
@@ -273,7 +275,12 @@ def main() -> None:
     elif args.cmd == "curves":
         curves(args.runs, args.out)
     elif args.cmd == "bound":
-        bound(args.siren, args.evals, args.none)
+        from dqjl_marl.config import ConfigError
+
+        try:
+            bound(args.siren, args.evals, args.none)
+        except ConfigError as e:  # a folder that is no evaluation: the message, no traceback
+            raise SystemExit(str(e)) from None
     else:
         differ(args.runs, args.n)
 
