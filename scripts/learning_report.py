@@ -20,7 +20,10 @@ From the `dqjl evaluate` folders of the learning study (``EV/<model>/<name>/epis
   (``core.free_road_passing_time``: the EMV alone on the segment, from ``v_b``) as a paired
   reduction against siren's evaluation folder, overall and per ``v_b``, and for each other
   folder of the same suite its own reduction beside the bound on the same pairs (the share of
-  the possible saving it reaches). Then the same comparison over *all* scenarios, where a
+  the possible saving it reaches); beside it the tighter one-vehicle bound
+  (``core.one_vehicle_passing_time``: the EMV cannot pass before the rearmost lane-0 vehicle,
+  reduced to that vehicle alone and instructed at its best step; ``--samples 0`` leaves it
+  out). Then the same comparison over *all* scenarios, where a
   blocked EMV (NaN: it never passes in the model) is charged a finite time: the free-road time
   plus ``D`` seconds, with the break-even ``D`` at which the policy ties siren, and (with
   ``--none NONE_EVAL``) the scenario's passing time under ``none``.
@@ -189,24 +192,63 @@ def differ(runs: Path, n: int) -> None:
 
 def _episodes(folder: Path) -> tuple[dict[str, np.ndarray], str]:
     """An evaluation folder's per-scenario columns (by index) and its preset."""
+    cols, meta = _evaluation(folder)
+    return cols, meta["preset"]
+
+
+def _evaluation(folder: Path) -> tuple[dict[str, np.ndarray], dict]:
+    """An evaluation folder's per-scenario columns (by index, ``index`` among them) and its
+    meta.json."""
     from dqjl_marl.experiments.compare import load_evaluation
 
     ev = load_evaluation(folder)
     rows = [ev["rows"][i] for i in sorted(ev["rows"])]
-    cols = {k: np.array([float(r[k]) for r in rows]) for k in ("seed", "v_b", "emv_passing_time")}
-    return cols, ev["meta"]["preset"]
+    keys = ("index", "seed", "v_b", "spacing", "emv_passing_time")
+    return {k: np.array([float(r[k]) for r in rows]) for k in keys}, ev["meta"]
 
 
-def bound(siren_dir: Path, others: list[Path], none_dir: Path | None = None) -> None:
-    siren, preset = _episodes(siren_dir)
+def _one_vehicle(meta: dict, index: np.ndarray, samples: int) -> np.ndarray:
+    """``core.one_vehicle_passing_time`` of an evaluation's scenarios (rebuilt from its suite,
+    preset and overrides as ``dqjl evaluate`` built them)."""
+    from dqjl_marl.suites import load_suite
+
+    suite = load_suite(meta.get("suite_ref", meta["suite"]))
+    params = core.make_params(meta["preset"] or suite.preset, **(meta.get("overrides") or {}))
+    state = suite.build(index.astype(np.int64), params=params)
+    return core.one_vehicle_passing_time(state, params, samples=samples)[0]
+
+
+def bound(siren_dir: Path, others: list[Path], none_dir: Path | None = None,
+          samples: int = 32) -> None:
+    siren, meta = _evaluation(siren_dir)
+    preset = meta["preset"]
     free = core.free_road_passing_time(core.load_preset(preset), siren["v_b"])
     red, ci, n = core.paired_reduction(siren["emv_passing_time"], free)
     print(f"{siren_dir} ({preset}, {len(free)} scenarios): the EMV alone on the segment is "
           f"{red:.1f} ± {ci:.1f}% faster than siren over siren's {n} passing episodes")
+    one = None
+    if samples > 0:
+        one = _one_vehicle(meta, siren["index"], samples)
+        r1, c1, _ = core.paired_reduction(siren["emv_passing_time"], one)
+        print(f"  the one-vehicle bound (core.one_vehicle_passing_time, {samples} samples): "
+              f"{r1:.1f} ± {c1:.1f}% faster than siren on the same episodes")
     for vb in np.unique(siren["v_b"]):
         m = siren["v_b"] == vb
         r, c, k = core.paired_reduction(siren["emv_passing_time"][m], free[m])
-        print(f"  v_b = {vb:g} m/s: free road {free[m][0]:.2f} s, {r:.1f} ± {c:.1f}% (n = {k})")
+        line = f"  v_b = {vb:g} m/s: free road {free[m][0]:.2f} s, {r:.1f} ± {c:.1f}% (n = {k})"
+        if one is not None:
+            r1, c1, _ = core.paired_reduction(siren["emv_passing_time"][m], one[m])
+            line += f"; one vehicle {np.mean(one[m]):.2f} s, {r1:.1f} ± {c1:.1f}%"
+        print(line)
+    # the paper's reference cell (5 m/s, 12.5 m/veh: its 14.89%), where the suite has it
+    ref = np.isclose(siren["v_b"], 5.0) & np.isclose(siren["spacing"], 12.5)
+    if ref.any():
+        r, c, k = core.paired_reduction(siren["emv_passing_time"][ref], free[ref])
+        line = f"  reference cell (5 m/s, 12.5 m/veh): free road {r:.1f} ± {c:.1f}% (n = {k})"
+        if one is not None:
+            r1, c1, _ = core.paired_reduction(siren["emv_passing_time"][ref], one[ref])
+            line += f"; one vehicle {r1:.1f} ± {c1:.1f}%"
+        print(line)
 
     def same(d: Path) -> dict[str, np.ndarray]:
         ev, p = _episodes(d)
@@ -222,8 +264,12 @@ def bound(siren_dir: Path, others: list[Path], none_dir: Path | None = None) -> 
         pair = np.isfinite(ev["emv_passing_time"])  # the pairs of its own reduction
         r, c, k = core.paired_reduction(siren["emv_passing_time"], ev["emv_passing_time"])
         b, _, _ = core.paired_reduction(siren["emv_passing_time"][pair], free[pair])
-        print(f"{d}: {r:.1f} ± {c:.1f}% vs siren (n = {k}); the bound on the same pairs "
-              f"{b:.1f}%: {100 * r / b:.0f}% of the possible saving")
+        line = (f"{d}: {r:.1f} ± {c:.1f}% vs siren (n = {k}); the bound on the same pairs "
+                f"{b:.1f}%: {100 * r / b:.0f}% of the possible saving")
+        if one is not None:
+            b1, _, _ = core.paired_reduction(siren["emv_passing_time"][pair], one[pair])
+            line += f"; the one-vehicle bound {b1:.1f}%: {100 * r / b1:.0f}% of it"
+        print(line)
         _charged(siren["emv_passing_time"], ev["emv_passing_time"], free, none)
 
 
@@ -269,6 +315,9 @@ def main() -> None:
     b.add_argument("siren", type=Path)
     b.add_argument("evals", type=Path, nargs="*")
     b.add_argument("--none", type=Path, default=None, help="a none evaluation of the same suite")
+    b.add_argument("--samples", type=int, default=32,
+                   help="episodes per scenario and instruction step of the one-vehicle bound "
+                        "(0: leave it out; ~8 min for paper_grid's 1680 scenarios at 32)")
     args = ap.parse_args()
     if args.cmd == "table":
         table(args.ev)
@@ -278,7 +327,7 @@ def main() -> None:
         from dqjl_marl.config import ConfigError
 
         try:
-            bound(args.siren, args.evals, args.none)
+            bound(args.siren, args.evals, args.none, args.samples)
         except ConfigError as e:  # a folder that is no evaluation: the message, no traceback
             raise SystemExit(str(e)) from None
     else:

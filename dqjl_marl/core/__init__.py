@@ -15,6 +15,7 @@ Typical use::
 from __future__ import annotations
 
 from dqjl_marl.core import observation, rng
+from dqjl_marl.core.bounds import one_vehicle_passing_time
 from dqjl_marl.core.dynamics import (
     StepResult,
     central_instructions,
@@ -71,6 +72,7 @@ __all__ = [
     "n_from_spacing",
     "no_instructions",
     "observation",
+    "one_vehicle_passing_time",
     "paired_reduction",
     "replace_rows",
     "rng",
