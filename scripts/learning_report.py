@@ -270,6 +270,12 @@ def bound(siren_dir: Path, others: list[Path], none_dir: Path | None = None,
             b1, _, _ = core.paired_reduction(siren["emv_passing_time"][pair], one[pair])
             line += f"; the one-vehicle bound {b1:.1f}%: {100 * r / b1:.0f}% of it"
         print(line)
+        per = []
+        for vb in np.unique(siren["v_b"]):
+            m = siren["v_b"] == vb
+            r, c, _ = core.paired_reduction(siren["emv_passing_time"][m], ev["emv_passing_time"][m])
+            per.append(f"{vb:g}: {r:+.1f} ± {c:.1f}%")
+        print(f"  per v_b [m/s] vs siren: {'; '.join(per)}")
         _charged(siren["emv_passing_time"], ev["emv_passing_time"], free, none)
 
 

@@ -33,7 +33,8 @@ def test_bound_reports_siren_and_the_share_of_another_policy(tmp_path):
     lines = res.stdout.splitlines()
     assert "the EMV alone on the segment is" in lines[0] and "12 scenarios" in lines[0]
     assert any(line.strip().startswith("v_b = ") for line in lines)
-    assert "of the possible saving" in lines[-2] and "the one-vehicle bound" in lines[-2]
+    assert "of the possible saving" in lines[-3] and "the one-vehicle bound" in lines[-3]
+    assert lines[-2].strip().startswith("per v_b [m/s] vs siren: 3: ")
     # the one-vehicle bound: tighter than the free road, and the reduction of the core function
     # on the suite's scenarios against siren's passing times
     free_red = float(re.search(r"is ([-\d.]+) ±", lines[0]).group(1))

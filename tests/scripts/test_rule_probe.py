@@ -1,0 +1,46 @@
+"""``scripts/rule_probe.py``: its ``safe_sequential`` variants (a research probe)."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from dqjl_marl import core
+from dqjl_marl.policies.safe_sequential import safe_instructions
+
+SCRIPTS = Path(__file__).resolve().parents[2] / "scripts"
+sys.path.insert(0, str(SCRIPTS))
+from rule_probe import ss_variant  # noqa: E402
+
+
+def test_the_default_variant_is_safe_sequential_and_batch1_stops_all_blockers():
+    """Along episodes of safe_sequential with a few random instructions mixed in, the default
+    variant instructs exactly what safe_sequential does, and ``batch1`` a superset of it (all
+    pending blockers at once, and no wait for lane-1 stops that block nothing)."""
+    params = core.load_preset("realistic")
+    s = core.sample(params, core.keys_from_seeds(range(32)), n=14, v_b=5.0)
+    rng = np.random.default_rng(0)
+    seen = 0
+    while not s.done.all():
+        ref = safe_instructions(s, params)
+        assert np.array_equal(ss_variant(s, params), ref)
+        both = ss_variant(s, params, batch1=True)
+        assert not (ref & ~both).any()
+        seen += int((both & ~ref).any())
+        s, _ = core.step(s, ref | (rng.random(s.x.shape) < 0.01), params)
+    assert seen > 0  # several blockers were pending at once somewhere
+
+
+def test_the_command_runs():
+    res = subprocess.run([sys.executable, str(SCRIPTS / "rule_probe.py"), "realistic",
+                          "smoke_grid:4", "ss:", "ss:batch1,pipe=2", "siren0:50", "--where"],
+                         capture_output=True, text=True)
+    assert res.returncode == 0, res.stderr
+    lines = res.stdout.splitlines()
+    assert len(lines) == 3 * 5 and "vs siren" in lines[0] and "rearmost lane-0 vehicle" in lines[1]
+    bad = subprocess.run([sys.executable, str(SCRIPTS / "rule_probe.py"), "realistic",
+                          "smoke_grid:4", "ss:fast"], capture_output=True, text=True)
+    assert bad.returncode != 0 and "ss option 'fast' is invalid" in bad.stderr
