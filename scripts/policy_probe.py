@@ -123,9 +123,9 @@ def main(preset: str, which: str, specs: list[str]) -> None:
         report(f"{spec:55s}", policy(spec), params, state, siren)
 
 
-def report(label: str, pol, params, state, siren) -> None:
-    """Roll ``pol`` out on ``state`` and print one line of the probe's columns (``siren``: the
-    siren metrics of the same scenarios)."""
+def report(label: str, pol, params, state, siren) -> dict[str, np.ndarray]:
+    """Roll ``pol`` out on ``state``, print one line of the probe's columns (``siren``: the
+    siren metrics of the same scenarios) and return its metrics."""
     t = time.perf_counter()
     _, m, _ = rollout(params, pol, state, seed=0)
     e = m["emv_passing_time"]
@@ -134,6 +134,7 @@ def report(label: str, pol, params, state, siren) -> None:
           f"{100 * m['collided'].mean():5.1f}%  EMV {np.nanmean(e):6.2f} s  passes "
           f"{100 * np.isfinite(e).mean():5.1f}%  vs siren {red:+5.1f} ± {ci:.1f}% (n = {n})"
           f"  ({time.perf_counter() - t:.0f} s)", flush=True)
+    return m
 
 
 if __name__ == "__main__":

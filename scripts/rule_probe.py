@@ -30,6 +30,9 @@ the episodes in which the EMV is blocked for good, what stands beside each stopp
 vehicle that waits to pull over (at the end of the episode): a vehicle that pulled over, a
 lane-1 vehicle stopped by instruction, or one stopped behind another (IDM).
 
+``--save DIR`` writes each spec's per-scenario metrics to ``DIR/<position>.npz`` (with the
+spec), and ``DIR/siren.npz``, for paired comparisons afterwards.
+
 ``--planner-base VARIANT`` replaces the planner's base rule (what its rollouts play after the
 candidate, and its ``safe`` candidate) by an ``ss:`` variant: the planner module's
 ``safe_instructions`` is swapped for the variant in this process only. Neither is a shipped
@@ -40,6 +43,7 @@ from __future__ import annotations
 
 import sys
 from functools import partial
+from pathlib import Path
 
 import numpy as np
 from policy_probe import report, scenarios
@@ -194,6 +198,12 @@ def main(argv: list[str]) -> None:
     preset, which, *specs = argv
     show_where = "--where" in specs
     specs = [s for s in specs if s != "--where"]
+    save = None
+    if "--save" in specs:
+        i = specs.index("--save")
+        save = Path(specs[i + 1])
+        save.mkdir(parents=True, exist_ok=True)
+        specs = specs[:i] + specs[i + 2:]
     if specs[:1] == ["--planner-base"]:
         import dqjl_marl.policies.planner as planner
 
@@ -206,9 +216,13 @@ def main(argv: list[str]) -> None:
     state = scenarios(which, params)
     _, siren, _ = rollout(params, resolve_policy("siren"), state, seed=0)
     bound = core.one_vehicle_passing_time(state, params)[0] if show_where else None
-    for spec in specs:
+    if save is not None:
+        np.savez(save / "siren.npz", spec="siren", **siren)
+    for i, spec in enumerate(specs):
         pol = variant(spec) or resolve_policy(spec)
-        report(f"{spec:55s}", pol, params, state, siren)
+        m = report(f"{spec:55s}", pol, params, state, siren)
+        if save is not None:
+            np.savez(save / f"{i}.npz", spec=spec, **m)
         if show_where:
             where(spec, variant(spec) or resolve_policy(spec), params, state, bound)
 

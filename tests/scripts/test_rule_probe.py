@@ -34,11 +34,14 @@ def test_the_default_variant_is_safe_sequential_and_batch1_stops_all_blockers():
     assert seen > 0  # several blockers were pending at once somewhere
 
 
-def test_the_command_runs():
+def test_the_command_runs(tmp_path):
     res = subprocess.run([sys.executable, str(SCRIPTS / "rule_probe.py"), "realistic",
-                          "smoke_grid:4", "ss:", "ss:batch1,pipe=2", "siren0:50", "--where"],
-                         capture_output=True, text=True)
+                          "smoke_grid:4", "ss:", "ss:batch1,pipe=2", "siren0:50", "--where",
+                          "--save", str(tmp_path)], capture_output=True, text=True)
     assert res.returncode == 0, res.stderr
+    saved = np.load(tmp_path / "1.npz")
+    assert str(saved["spec"]) == "ss:batch1,pipe=2" and saved["return"].shape == (4,)
+    assert (tmp_path / "siren.npz").is_file()
     lines = res.stdout.splitlines()
     assert len(lines) == 3 * 5 and "vs siren" in lines[0] and "rearmost lane-0 vehicle" in lines[1]
     bad = subprocess.run([sys.executable, str(SCRIPTS / "rule_probe.py"), "realistic",
