@@ -232,23 +232,20 @@ def bound(siren_dir: Path, others: list[Path], none_dir: Path | None = None,
         r1, c1, _ = core.paired_reduction(siren["emv_passing_time"], one)
         print(f"  the one-vehicle bound (core.one_vehicle_passing_time, {samples} samples): "
               f"{r1:.1f} ± {c1:.1f}% faster than siren on the same episodes")
-    for vb in np.unique(siren["v_b"]):
-        m = siren["v_b"] == vb
+    def subset(label: str, m: np.ndarray) -> None:
         r, c, k = core.paired_reduction(siren["emv_passing_time"][m], free[m])
-        line = f"  v_b = {vb:g} m/s: free road {free[m][0]:.2f} s, {r:.1f} ± {c:.1f}% (n = {k})"
+        line = f"  {label}: free road {free[m][0]:.2f} s, {r:.1f} ± {c:.1f}% (n = {k})"
         if one is not None:
             r1, c1, _ = core.paired_reduction(siren["emv_passing_time"][m], one[m])
             line += f"; one vehicle {np.mean(one[m]):.2f} s, {r1:.1f} ± {c1:.1f}%"
         print(line)
+
+    for vb in np.unique(siren["v_b"]):
+        subset(f"v_b = {vb:g} m/s", siren["v_b"] == vb)
     # the paper's reference cell (5 m/s, 12.5 m/veh: its 14.89%), where the suite has it
     ref = np.isclose(siren["v_b"], 5.0) & np.isclose(siren["spacing"], 12.5)
     if ref.any():
-        r, c, k = core.paired_reduction(siren["emv_passing_time"][ref], free[ref])
-        line = f"  reference cell (5 m/s, 12.5 m/veh): free road {r:.1f} ± {c:.1f}% (n = {k})"
-        if one is not None:
-            r1, c1, _ = core.paired_reduction(siren["emv_passing_time"][ref], one[ref])
-            line += f"; one vehicle {r1:.1f} ± {c1:.1f}%"
-        print(line)
+        subset("reference cell (5 m/s, 12.5 m/veh)", ref)
 
     def same(d: Path) -> dict[str, np.ndarray]:
         ev, p = _episodes(d)

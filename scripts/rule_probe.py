@@ -79,7 +79,9 @@ def _reach1(state, margin: float = 1.0) -> np.ndarray:
 def ss_variant(state, params, batch1: bool = False, pipe: int = 0, pull_only: bool = False,
                reach: bool = False, early: bool = False):
     """``(B, K)`` instructions of a ``safe_sequential`` variant (module docstring); with the
-    defaults exactly ``policies.safe_sequential.safe_instructions``."""
+    defaults exactly ``policies.safe_sequential.safe_instructions`` (its steps are repeated
+    here rather than given options in the package: the variants are a probe, not shipped
+    rules; tests/scripts/test_rule_probe.py pins the default to the shipped rule)."""
     B, K = state.x.shape
     rows = np.arange(B)
     d = params.safety_gap
