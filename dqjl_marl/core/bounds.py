@@ -59,13 +59,17 @@ def one_vehicle_passing_time(
     samples: int = 32,
     steps: tuple[int, ...] = BOUND_STEPS,
     seed: int = 0,
+    chunk: int = 2048,
 ) -> tuple[np.ndarray, np.ndarray]:
     """The one-vehicle bound of every scenario of ``state`` (see the module docstring).
 
     For each instruction step ``s`` of ``steps`` (``NEVER``: none), ``samples`` episodes of the
     scenario reduced to its rearmost lane-0 vehicle (fresh keys from ``seed``: its reaction and
     braking are the random part), that vehicle instructed in step ``s``; the EMV's passing time
-    as the metrics compute it (its drive completed after the episode).
+    as the metrics compute it (its drive completed after the episode). Meant for initial states.
+    An unconnected vehicle (``rho < 1``, docs/model.md §12) ignores the instruction and yields
+    to the siren, as it does under every controller. Scenarios are processed
+    ``chunk`` at a time (``chunk * samples`` replicas step together).
 
     Returns:
         ``(bound, best_step)``, ``(B,)`` each: the smallest mean passing time over ``steps``, and
@@ -81,15 +85,18 @@ def one_vehicle_passing_time(
                          f"a non-empty tuple of steps >= 0 or {NEVER} (never)")
     B, M = state.batch_size, int(samples)
     one = rearmost_lane0_only(state, params)
-    rep = State(**{f: np.repeat(getattr(one, f), M, axis=0) for f in FIELDS})
-    rep = rep.replace(key=keys_from_generator(np.random.default_rng(seed), B * M))
-    target = rep.real & ~rep.departed  # the one vehicle of each replica
+    keys = keys_from_generator(np.random.default_rng(seed), B * M).reshape(B, M)
     means = np.empty((len(steps), B))
-    for i, s in enumerate(steps):
-        sim = rep
-        while not sim.done.all():
-            sim, _ = step(sim, target & (sim.t[:, None] == s), params)
-        sim = rollout_emv(sim, params)
-        means[i] = sim.emv_pass_time.reshape(B, M).mean(axis=1)
+    for lo in range(0, B, max(int(chunk), 1)):
+        rows = np.arange(lo, min(lo + max(int(chunk), 1), B))
+        rep = State(**{f: np.repeat(getattr(one, f)[rows], M, axis=0) for f in FIELDS})
+        rep = rep.replace(key=keys[rows].reshape(-1))
+        target = rep.real & ~rep.departed  # the one vehicle of each replica
+        for i, s in enumerate(steps):
+            sim = rep
+            while not sim.done.all():
+                sim, _ = step(sim, target & (sim.t[:, None] == s), params)
+            sim = rollout_emv(sim, params)
+            means[i, rows] = sim.emv_pass_time.reshape(len(rows), M).mean(axis=1)
     best = means.argmin(axis=0)
     return means[best, np.arange(B)], np.asarray(steps)[best]

@@ -51,6 +51,9 @@ def test_bound_between_free_road_and_never(preset):
     assert np.array_equal(b, again)
     first, _ = core.one_vehicle_passing_time(s, params, samples=4, steps=(0,))
     assert np.all(first >= b - 1e-12)
+    # processed in chunks of scenarios, the same draws and the same result
+    small, _ = core.one_vehicle_passing_time(s, params, samples=4, chunk=4)
+    assert np.array_equal(small, b)
 
 
 @pytest.mark.parametrize(("preset", "policy"), [("paper", "all_now"), ("paper", "siren"),
