@@ -33,6 +33,11 @@ lane-1 vehicle stopped by instruction, or one stopped behind another (IDM).
 ``--save DIR`` writes each spec's per-scenario metrics to ``DIR/<position>.npz`` (with the
 spec), and ``DIR/siren.npz``, for paired comparisons afterwards.
 
+``python scripts/rule_probe.py --compare SAVED.npz EVAL_DIR`` compares saved metrics with a
+``dqjl evaluate`` folder of the same scenarios (the probe's scenario ``i`` is the suite's
+index ``i``: run with ``1`` for all of ``paper_grid``): the paired EMV passing-time reduction of
+the saved spec against the folder's policy, and the paired return difference.
+
 ``--planner-base VARIANT`` replaces the planner's base rule (what its rollouts play after the
 candidate, and its ``safe`` candidate) by an ``ss:`` variant: the planner module's
 ``safe_instructions`` is swapped for the variant in this process only. Neither is a shipped
@@ -196,7 +201,27 @@ def where(label: str, pol, params, state, bound: np.ndarray) -> None:
           f"vehicles: {kinds}", flush=True)
 
 
+def compare(saved: Path, folder: Path) -> None:
+    """The ``--compare`` line (module docstring)."""
+    from dqjl_marl.experiments.compare import load_evaluation
+
+    m = np.load(saved)
+    rows = load_evaluation(folder)["rows"]
+    if sorted(rows) != list(range(len(m["return"]))):
+        raise SystemExit(f"{folder}: {len(rows)} scenarios, {saved}: {len(m['return'])}; "
+                         "compare a full-suite probe with an evaluation of the same suite")
+    ref = {k: np.array([float(rows[i][k]) for i in sorted(rows)])
+           for k in ("emv_passing_time", "return")}
+    r, c, n = core.paired_reduction(ref["emv_passing_time"], m["emv_passing_time"])
+    dr = core.mean_ci(m["return"] - ref["return"])
+    print(f"{m['spec']} against {folder}: EMV {r:+.1f} ± {c:.1f}% (n = {n}), return "
+          f"{dr.mean:+.1f} ± {dr.ci:.1f}")
+
+
 def main(argv: list[str]) -> None:
+    if argv[:1] == ["--compare"]:
+        compare(Path(argv[1]), Path(argv[2]))
+        return
     preset, which, *specs = argv
     show_where = "--where" in specs
     specs = [s for s in specs if s != "--where"]

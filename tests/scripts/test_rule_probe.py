@@ -47,3 +47,26 @@ def test_the_command_runs(tmp_path):
     bad = subprocess.run([sys.executable, str(SCRIPTS / "rule_probe.py"), "realistic",
                           "smoke_grid:4", "ss:fast"], capture_output=True, text=True)
     assert bad.returncode != 0 and "ss option 'fast' is invalid" in bad.stderr
+
+
+def test_compare_pairs_saved_metrics_with_an_evaluation(tmp_path):
+    """The default variant saved over all of smoke_grid is the shipped rule: paired against
+    ``dqjl evaluate``'s safe_sequential folder of the same suite and preset it differs by 0."""
+    from dqjl_marl.experiments import evaluate as ev
+
+    ev.evaluate("safe_sequential", "smoke_grid", out=tmp_path / "ss", workers=1,
+                progress=False, preset="realistic")
+    run = [sys.executable, str(SCRIPTS / "rule_probe.py")]
+    res = subprocess.run([*run, "realistic", "smoke_grid:12", "ss:", "--save", str(tmp_path)],
+                         capture_output=True, text=True)
+    assert res.returncode == 0, res.stderr
+    out = subprocess.run([*run, "--compare", str(tmp_path / "0.npz"), str(tmp_path / "ss")],
+                         capture_output=True, text=True)
+    assert out.returncode == 0, out.stderr
+    assert "EMV +0.0 ± 0.0%" in out.stdout and "return +0.0 ± 0.0" in out.stdout
+    short = subprocess.run([*run, "realistic", "smoke_grid:4", "ss:", "--save", str(tmp_path)],
+                           capture_output=True, text=True)
+    assert short.returncode == 0
+    bad = subprocess.run([*run, "--compare", str(tmp_path / "0.npz"), str(tmp_path / "ss")],
+                         capture_output=True, text=True)
+    assert bad.returncode != 0 and "12 scenarios" in bad.stderr
