@@ -23,7 +23,8 @@ From the `dqjl evaluate` folders of the learning study (``EV/<model>/<name>/epis
   the possible saving it reaches); beside it the tighter one-vehicle bound
   (``core.one_vehicle_passing_time``: the EMV cannot pass before the rearmost lane-0 vehicle,
   reduced to that vehicle alone and instructed at its best step; ``--samples 0`` leaves it
-  out). Then the same comparison over *all* scenarios, where a
+  out), both also at the paper's reference cell (5 m/s, 12.5 m/veh) where the suite has it,
+  and each folder's reduction per ``v_b``. Then the same comparison over *all* scenarios, where a
   blocked EMV (NaN: it never passes in the model) is charged a finite time: the free-road time
   plus ``D`` seconds, with the break-even ``D`` at which the policy ties siren, and (with
   ``--none NONE_EVAL``) the scenario's passing time under ``none``.
@@ -232,6 +233,7 @@ def bound(siren_dir: Path, others: list[Path], none_dir: Path | None = None,
         r1, c1, _ = core.paired_reduction(siren["emv_passing_time"], one)
         print(f"  the one-vehicle bound (core.one_vehicle_passing_time, {samples} samples): "
               f"{r1:.1f} ± {c1:.1f}% faster than siren on the same episodes")
+
     def subset(label: str, m: np.ndarray) -> None:
         r, c, k = core.paired_reduction(siren["emv_passing_time"][m], free[m])
         line = f"  {label}: free road {free[m][0]:.2f} s, {r:.1f} ± {c:.1f}% (n = {k})"
@@ -328,6 +330,10 @@ def main() -> None:
         curves(args.runs, args.out)
     elif args.cmd == "bound":
         from dqjl_marl.config import ConfigError
+
+        if args.samples < 0:
+            raise SystemExit(f"--samples = {args.samples} is invalid; valid: >= 0 (0 leaves "
+                             "the one-vehicle bound out)")
 
         try:
             bound(args.siren, args.evals, args.none, args.samples)

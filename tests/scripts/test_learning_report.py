@@ -50,6 +50,8 @@ def test_bound_reports_siren_and_the_share_of_another_policy(tmp_path):
     assert any("reference cell (5 m/s, 12.5 m/veh)" in line for line in lines)
     quick = _run(tmp_path / "siren", tmp_path / "safe_sequential", "--samples", "0")
     assert quick.returncode == 0 and "one-vehicle" not in quick.stdout
+    neg = _run(tmp_path / "siren", "--samples", "-3")
+    assert neg.returncode != 0 and "--samples = -3 is invalid; valid: >= 0" in neg.stderr
     # paper blocks no EMV: the charge changes nothing, so no charge ties the two
     assert "at none's time" in lines[-1] and "ties siren at no D in [0, 1000] s" in lines[-1]
     # another preset is not the same scenarios: refused, naming the folder
