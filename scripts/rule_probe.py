@@ -225,20 +225,28 @@ def main(argv: list[str]) -> None:
     preset, which, *specs = argv
     show_where = "--where" in specs
     specs = [s for s in specs if s != "--where"]
-    save = None
-    if "--save" in specs:
-        i = specs.index("--save")
-        save = Path(specs[i + 1])
+
+    def option(flag: str) -> str | None:  # "--flag VALUE" anywhere among the specs
+        nonlocal specs
+        if flag not in specs:
+            return None
+        i = specs.index(flag)
+        if i + 1 >= len(specs):
+            raise SystemExit(f"{flag} needs a value")
+        value, specs = specs[i + 1], specs[:i] + specs[i + 2:]
+        return value
+
+    save = option("--save")
+    if save is not None:
+        save = Path(save)
         save.mkdir(parents=True, exist_ok=True)
-        specs = specs[:i] + specs[i + 2:]
-    if specs[:1] == ["--planner-base"]:
+    base = option("--planner-base")
+    if base is not None:
         import dqjl_marl.policies.planner as planner
 
-        base = specs[1]
         if not base.startswith("ss:"):
             raise SystemExit(f"--planner-base {base!r} is invalid; valid: an ss: variant")
         planner.safe_instructions = partial(ss_variant, **_ss_options(base[3:]))
-        specs = specs[2:]
     params = core.load_preset(preset)
     state = scenarios(which, params)
     _, siren, _ = rollout(params, resolve_policy("siren"), state, seed=0)

@@ -47,6 +47,16 @@ def test_the_command_runs(tmp_path):
     bad = subprocess.run([sys.executable, str(SCRIPTS / "rule_probe.py"), "realistic",
                           "smoke_grid:4", "ss:fast"], capture_output=True, text=True)
     assert bad.returncode != 0 and "ss option 'fast' is invalid" in bad.stderr
+    # the planner on another base rule (the flag anywhere among the specs)
+    planner = "planner:candidates=none|safe|next,belief=reported,n_samples=2,verify_samples=8"
+    run = [sys.executable, str(SCRIPTS / "rule_probe.py"), "realistic", "smoke_grid:2"]
+    res = subprocess.run([*run, planner, "--planner-base", "ss:batch1,pipe=2,reach,early"],
+                         capture_output=True, text=True)
+    assert res.returncode == 0, res.stderr
+    assert res.stdout.startswith("planner:") and "collisions" in res.stdout
+    bad = subprocess.run([*run, "--planner-base", "siren", planner], capture_output=True,
+                         text=True)
+    assert bad.returncode != 0 and "--planner-base 'siren' is invalid" in bad.stderr
 
 
 def test_compare_pairs_saved_metrics_with_an_evaluation(tmp_path):
