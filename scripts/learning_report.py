@@ -211,11 +211,10 @@ def _evaluation(folder: Path) -> tuple[dict[str, np.ndarray], dict]:
 def _one_vehicle(meta: dict, index: np.ndarray, samples: int) -> np.ndarray:
     """``core.one_vehicle_passing_time`` of an evaluation's scenarios (rebuilt from its suite,
     preset and overrides as ``dqjl evaluate`` built them)."""
-    from dqjl_marl.suites import load_suite
+    from dqjl_marl.experiments.evaluate import suite_scenarios
 
-    suite = load_suite(meta.get("suite_ref", meta["suite"]))
-    params = core.make_params(meta["preset"] or suite.preset, **(meta.get("overrides") or {}))
-    state = suite.build(index.astype(np.int64), params=params)
+    _, params, state = suite_scenarios(meta.get("suite_ref", meta["suite"]), meta["preset"],
+                                       index.astype(np.int64), meta.get("overrides"))
     return core.one_vehicle_passing_time(state, params, samples=samples)[0]
 
 

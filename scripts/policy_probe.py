@@ -123,18 +123,18 @@ def main(preset: str, which: str, specs: list[str]) -> None:
         report(f"{spec:55s}", policy(spec), params, state, siren)
 
 
-def report(label: str, pol, params, state, siren) -> dict[str, np.ndarray]:
+def report(label: str, pol, params, state, siren):
     """Roll ``pol`` out on ``state``, print one line of the probe's columns (``siren``: the
-    siren metrics of the same scenarios) and return its metrics."""
+    siren metrics of the same scenarios) and return the final state and the metrics."""
     t = time.perf_counter()
-    _, m, _ = rollout(params, pol, state, seed=0)
+    final, m, _ = rollout(params, pol, state, seed=0)
     e = m["emv_passing_time"]
     red, ci, n = core.paired_reduction(siren["emv_passing_time"], e)
     print(f"{label} return {m['return'].mean():8.1f}  collisions "
           f"{100 * m['collided'].mean():5.1f}%  EMV {np.nanmean(e):6.2f} s  passes "
           f"{100 * np.isfinite(e).mean():5.1f}%  vs siren {red:+5.1f} ± {ci:.1f}% (n = {n})"
           f"  ({time.perf_counter() - t:.0f} s)", flush=True)
-    return m
+    return final, m
 
 
 if __name__ == "__main__":

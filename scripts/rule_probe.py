@@ -61,24 +61,22 @@ from dqjl_marl.policies.safe_sequential import _rearmost
 from dqjl_marl.train.resolve import resolve_policy
 
 
-def _reach(state, margin: float = 1.0) -> np.ndarray:
-    """``(B,)`` the furthest front position a lane-0 yielder still moving can stop at: its
-    front plus ``v^2 / (2 (b* - margin))`` (``b*`` lowered by ``margin`` against the braking
-    noise, at least 0.5 m/s^2; IDM only brakes harder), ``inf`` while one still reacts (it keeps
-    ``v_b`` for an unbounded geometric time), ``-inf`` where none moves."""
-    moving = state.real & ~state.departed & (state.lane == 0) & state.z & (state.v > 0.0)
-    b = np.maximum(state.b_star - margin, 0.5)
-    reach = np.where(state.reaction > 0, np.inf, state.x + state.v ** 2 / (2.0 * b))
-    return np.where(moving, reach, -np.inf).max(axis=1)
-
-
 def _reach1(state, margin: float = 1.0) -> np.ndarray:
     """``(B, K)`` the furthest front position each vehicle can stop at if it yields: where it
-    stands once stopped, ``x + v^2 / (2 (b* - margin))`` once its driver has reacted, ``inf``
-    while it still reacts or is not instructed."""
+    stands once stopped, ``x + v^2 / (2 (b* - margin))`` once its driver has reacted (``b*``
+    lowered by ``margin`` against the braking noise, at least 0.5 m/s^2; IDM only brakes
+    harder), ``inf`` while it still reacts (it keeps ``v_b`` for an unbounded geometric time)
+    or is not instructed."""
     b = np.maximum(state.b_star - margin, 0.5)
     braking = state.z & (state.reaction <= 0)
     return np.where(braking, state.x + state.v ** 2 / (2.0 * b), np.inf)
+
+
+def _reach(state) -> np.ndarray:
+    """``(B,)`` the furthest of :func:`_reach1` over the lane-0 yielders still moving,
+    ``-inf`` where none moves."""
+    moving = state.real & ~state.departed & (state.lane == 0) & state.z & (state.v > 0.0)
+    return np.where(moving, _reach1(state), -np.inf).max(axis=1)
 
 
 def ss_variant(state, params, batch1: bool = False, pipe: int = 0, pull_only: bool = False,
@@ -168,9 +166,9 @@ def variant(spec: str):
     return None
 
 
-def where(label: str, pol, params, state, bound: np.ndarray) -> None:
-    """The ``--where`` lines of one policy (module docstring)."""
-    final, m, _ = rollout(params, pol, state, seed=0)
+def where(label: str, final, m: dict, params, state, bound: np.ndarray) -> None:
+    """The ``--where`` lines of one policy from its rollout (``final`` state and metrics
+    ``m``) of the scenarios ``state`` (module docstring)."""
     rows = np.arange(state.batch_size)
     lane0 = state.real & (state.lane == 0)
     r = np.where(lane0, state.x, np.inf).argmin(axis=1)
@@ -255,11 +253,11 @@ def main(argv: list[str]) -> None:
         np.savez(save / "siren.npz", spec="siren", **siren)
     for i, spec in enumerate(specs):
         pol = variant(spec) or resolve_policy(spec)
-        m = report(f"{spec:55s}", pol, params, state, siren)
+        final, m = report(f"{spec:55s}", pol, params, state, siren)
         if save is not None:
             np.savez(save / f"{i}.npz", spec=spec, **m)
         if show_where:
-            where(spec, variant(spec) or resolve_policy(spec), params, state, bound)
+            where(spec, final, m, params, state, bound)
 
 
 if __name__ == "__main__":

@@ -110,6 +110,17 @@ def policy_label(spec: str, shield: str | None = None) -> str:
     return f"{label}+shield({shield})" if shield else label
 
 
+def suite_scenarios(
+    suite_ref: str, preset: str | None, indices, overrides: dict[str, Any] | None = None
+):
+    """``(suite, params, state)``: the scenarios ``indices`` of a suite under ``preset`` (default
+    the suite's) with ``overrides``, as an evaluation builds them (its meta.json records the
+    three)."""
+    suite = load_suite(suite_ref)
+    params = make_params(preset or suite.preset, **(overrides or {}))
+    return suite, params, suite.build(indices, params=params)
+
+
 # One shard ----------------------------------------------------------------------------------
 def run_shard(
     suite_ref: str,
@@ -125,10 +136,8 @@ def run_shard(
     ``overrides``: scenario parameters set on top of the preset (``{"rho": 0.5}``)."""
     from dqjl_marl.policies import rollout
 
-    suite = load_suite(suite_ref)
-    params = make_params(preset or suite.preset, **(overrides or {}))
+    suite, params, state = suite_scenarios(suite_ref, preset, indices, overrides)
     items = suite.items()
-    state = suite.build(indices, params=params)
     policy = build_policy(spec, shield)
     _, metrics, _ = rollout(params, policy, state, seed=seed)
     label = policy_label(spec, shield)
